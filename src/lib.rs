@@ -1,0 +1,15 @@
+//! minenav: LiDAR–inertial–wheel navigation and global mapping for underground coal mines.
+//!
+//! The math core (`math`, `earth`, `ins`, `filter`) is free of I/O. Around it: the sensor log
+//! (`log`), the simulator (`sim`), evaluation (`eval`), replay and the CLI.
+//! Conventions (frames G, I, L, O; `T_a_b`; time in i64 ns) are those of DESIGN.md.
+
+pub mod config;
+pub mod earth;
+pub mod eval;
+pub mod filter;
+pub mod ins;
+pub mod log;
+pub mod math;
+pub mod sensors;
+pub mod sim;
