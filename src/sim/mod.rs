@@ -1,4 +1,9 @@
-//! sim (being built).
+//! The mine-roadway simulator behind `minenav sim SCENARIO -o DIR` (issue 2).
+
+pub mod motion;
+pub mod quadrature;
+pub mod route;
+pub mod speed;
 
 /// Arguments of `minenav sim`.
 #[derive(clap::Args, Debug)]
