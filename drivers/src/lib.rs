@@ -1,3 +1,6 @@
 //! Sensor drivers for minenav. Each driver is a pure decoder (bytes → typed, time-stamped
 //! measurement; no I/O; never panics on any input), a thin I/O loop on the real interface, and a
 //! replay source for recorded bytes, behind one trait per sensor kind.
+
+pub mod clock;
+pub mod health;
