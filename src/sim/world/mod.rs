@@ -1,0 +1,3 @@
+//! The simulated mine: roadway geometry, ray casting, free-space queries.
+
+pub mod spec;
