@@ -20,8 +20,8 @@
 //! after the line is *late*: it is counted, left out of the fit, and stamped from the line
 //! (its sensor time is still right). After `reset_after` consecutive samples outside the gate on
 //! either side the line is wrong, not the samples (sensor rebooted, clock stepped), and the fit
-//! restarts. A mapped time is never after the bytes arrived: a measurement cannot postdate its
-//! own arrival.
+//! restarts. A sample that arrives more than the gate *before* the line (the line is wrong, or
+//! the latency fell) is stamped with its arrival: a measurement cannot postdate its own arrival.
 
 use anyhow::{Context, Result, ensure};
 use nix::time::{ClockId, clock_gettime};
@@ -198,7 +198,13 @@ impl ClockMap {
         let predicted_rx = sensor_ns
             .saturating_add(self.y0)
             .saturating_add(predicted_y.round() as i64);
-        let causal = predicted_rx.min(host_rx_ns);
+        // Within the gate the line is the better estimate (it averages the jitter); beyond it on
+        // the early side the arrival itself is the tighter bound.
+        let causal = if host_rx_ns < predicted_rx.saturating_sub(self.cfg.late_gate_ns) {
+            host_rx_ns
+        } else {
+            predicted_rx
+        };
         Mapped {
             host_ns: causal.saturating_add(self.cfg.offset_ns),
             late,
@@ -347,7 +353,7 @@ mod tests {
     fn never_after_arrival_and_config_checked() {
         let mut map = ClockMap::new(ClockConfig::default()).expect("valid config");
         let m = map.map(0, 100);
-        assert!(m.host_ns <= 100);
+        assert_eq!(m.host_ns, 100);
         for s in [i64::MIN, i64::MAX, 0, -1] {
             let _ = map.map(s, s.wrapping_neg());
         }
