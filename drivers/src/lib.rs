@@ -4,4 +4,7 @@
 
 pub mod clock;
 pub mod health;
+pub mod kvh;
 pub mod ouster;
+pub mod serial;
+pub mod source;

@@ -1,0 +1,116 @@
+//! What every driver hands on: time-stamped measurements, pulled one at a time from a source,
+//! and one trait per sensor kind so a live device and a recorded replay are interchangeable.
+//!
+//! A source is pulled by its own I/O thread. [`Next::Idle`] lets that thread look at its
+//! shutdown flag when the device is quiet; [`Next::End`] says the stream is over (a replay file
+//! ran out, a device closed). Errors are for the interface failing (port gone), never for bad
+//! bytes: those are counted in [`Health`] and skipped.
+
+use crate::health::Health;
+use serde::Serialize;
+use std::sync::Arc;
+
+/// A measurement and its time on the host clock (i64 ns since the Unix epoch, DESIGN.md).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Stamped<T> {
+    pub t_ns: i64,
+    pub value: T,
+}
+
+/// One pull from a source.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Next<T> {
+    Item(Stamped<T>),
+    /// Nothing arrived within the read timeout; call again.
+    Idle,
+    /// The stream is over.
+    End,
+}
+
+/// A stream of measurements of one kind, with its health counters.
+pub trait Source {
+    type Item;
+    fn next(&mut self) -> anyhow::Result<Next<Self::Item>>;
+    /// Counters shared with whoever reports health (clone the `Arc` to keep reading them).
+    fn health(&self) -> &Arc<Health>;
+}
+
+/// One M-SINS sample in the IMU's own axes: what the gyros and accelerometers measure.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ImuSample {
+    /// ω_ib in rad/s (includes Earth rate and biases). In delta-angle mode: Δθ / period.
+    pub gyro_rad_s: [f64; 3],
+    /// Specific force in m/s². In delta-velocity mode: Δv / period.
+    pub accel_m_s2: [f64; 3],
+    /// Sensor temperature, °C.
+    pub temperature_c: f32,
+    /// Validity bits as the sensor sends them (KVH: bits 0–2 gyro x y z, 4–6 accel x y z).
+    pub status: u8,
+    /// The sensor's message counter.
+    pub sequence: u8,
+}
+
+/// Cumulative encoder pulses of the left and right wheel (counter wraps already unwrapped).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct WheelTicks {
+    pub left: i64,
+    pub right: i64,
+}
+
+/// What a target's UWB tag broadcasts (FORMATS.md `/uwb/beacon`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TargetBeacon {
+    pub id: u32,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    /// Height above the WGS-84 ellipsoid, m.
+    pub height_m: f64,
+    pub rssi_dbm: f32,
+}
+
+/// NMEA/gpsd fix mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FixMode {
+    NoFix = 1,
+    Fix2d = 2,
+    Fix3d = 3,
+}
+
+/// One GNSS epoch: what the receiver said about one instant (GGA + RMC + GST merged).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct GnssFix {
+    /// UTC of the fix, ns since the Unix epoch, when the receiver gave a date and a time.
+    pub utc_ns: Option<i64>,
+    pub mode: FixMode,
+    pub latitude_deg: Option<f64>,
+    pub longitude_deg: Option<f64>,
+    /// Altitude above mean sea level (GGA), m.
+    pub altitude_msl_m: Option<f64>,
+    /// Geoid separation (GGA): height above the ellipsoid = altitude_msl_m + this.
+    pub geoid_separation_m: Option<f64>,
+    /// GGA quality indicator (0 invalid, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float, …).
+    pub quality: Option<u8>,
+    pub satellites: Option<u32>,
+    pub hdop: Option<f64>,
+    /// 1-σ errors from GST (latitude, longitude, altitude), m.
+    pub sigma_lat_m: Option<f64>,
+    pub sigma_lon_m: Option<f64>,
+    pub sigma_alt_m: Option<f64>,
+}
+
+/// The M-SINS.
+pub trait ImuSource: Source<Item = ImuSample> {}
+impl<S: Source<Item = ImuSample>> ImuSource for S {}
+
+/// The wheel encoders.
+pub trait WheelSource: Source<Item = WheelTicks> {}
+impl<S: Source<Item = WheelTicks>> WheelSource for S {}
+
+/// The UWB receiver that hears the targets' tags.
+pub trait BeaconSource: Source<Item = TargetBeacon> {}
+impl<S: Source<Item = TargetBeacon>> BeaconSource for S {}
+
+/// The GNSS receiver (surface only).
+pub trait GnssSource: Source<Item = GnssFix> {}
+impl<S: Source<Item = GnssFix>> GnssSource for S {}
