@@ -1,12 +1,15 @@
 //! The Ouster decoder against real captures (ouster-sdk's test pcaps, BSD-3; see
-//! ../shared/data/SOURCES.md): every number asserted here was computed by the vendor SDK, not
-//! by this project.
+//! ../shared/data/SOURCES.md). The frame ids, pixel counts, range sums and the XYZ of pixel
+//! (0, 0) are the vendor SDK's numbers from SOURCES.md; the other checks are physical (gravity,
+//! frame period) or round trips through the encoder.
 
 use minenav_drivers::clock::ClockConfig;
-use minenav_drivers::ouster::packet::{CrcStatus, LidarPacket, crc64};
+use minenav_drivers::ouster::imu::parse_imu;
+use minenav_drivers::ouster::packet::{CrcStatus, LidarPacket};
 use minenav_drivers::ouster::pcap::UdpPcapReader;
 use minenav_drivers::ouster::{
-    FrameAssembler, LidarFrame, LidarSource, PcapLidarSource, SensorInfo,
+    Footer, FrameAssembler, LidarFrame, LidarProfile, LidarSource, PacketEncoder, PcapLidarSource,
+    SensorInfo,
 };
 use std::path::PathBuf;
 
@@ -85,4 +88,229 @@ fn os1_32_legacy_frame_matches_the_sdk() {
     assert_eq!(f.valid_pixel_count(), 27_310);
     assert_eq!(f.range_sum_mm(), 484_039_339);
     assert_eq!(health.frames_good, 64);
+}
+
+/// (destination port, payload) of every UDP datagram in a capture.
+fn datagrams(pcap: &str) -> Vec<(u16, Vec<u8>)> {
+    let file = std::fs::File::open(data(pcap)).unwrap();
+    let mut r = UdpPcapReader::new(std::io::BufReader::new(file)).unwrap();
+    let mut buf = Vec::new();
+    let mut out = Vec::new();
+    while let Some(meta) = r.next_into(&mut buf).unwrap() {
+        out.push((meta.dst.port(), buf.clone()));
+    }
+    out
+}
+
+#[test]
+fn fw3_capture_carries_valid_crc_on_every_packet() {
+    let info = SensorInfo::from_file(&data("crc_test.json")).unwrap();
+    let fmt = info
+        .profile
+        .format(info.pixels_per_column, info.columns_per_packet);
+    let lidar: Vec<_> = datagrams("crc_test.pcap")
+        .into_iter()
+        .filter(|(p, _)| *p == 7502)
+        .collect();
+    assert_eq!(lidar.len(), 34);
+    for (_, b) in &lidar {
+        assert_eq!(LidarPacket::parse(&fmt, b).unwrap().crc, CrcStatus::Valid);
+    }
+    // v2.3.0 packets carry the placeholder: nothing to check, not an error.
+    let info2 = SensorInfo::from_file(&data("OS-2-128-U1_v2.3.0_1024x10.json")).unwrap();
+    let fmt2 = info2.profile.format(128, 16);
+    let (_, b) = datagrams("OS-2-128-U1_v2.3.0_1024x10.pcap")
+        .into_iter()
+        .find(|(p, _)| *p == 7502)
+        .unwrap();
+    assert_eq!(
+        LidarPacket::parse(&fmt2, &b).unwrap().crc,
+        CrcStatus::Absent
+    );
+}
+
+#[test]
+fn a_flipped_bit_is_a_bad_crc_and_a_lost_packet() {
+    let info = SensorInfo::from_file(&data("crc_test.json")).unwrap();
+    let mut asm = FrameAssembler::new(&info, false);
+    for (k, (_, mut b)) in datagrams("crc_test.pcap")
+        .into_iter()
+        .filter(|(p, _)| *p == 7502)
+        .enumerate()
+    {
+        if k == 5 {
+            b[1000] ^= 0x04; // one pixel bit of packet 5
+        }
+        asm.push(&b, 0);
+    }
+    asm.flush();
+    let first = asm.next_frame().unwrap();
+    assert_eq!(first.frame_id, 254);
+    assert_eq!((first.packets_received, first.packets_expected), (31, 32));
+    let tally = asm.take_tally();
+    assert_eq!(tally.bad_crc, 1);
+    assert_eq!(tally.frames_good, 33);
+    // 1 lost in frame 254, 30 never sent of frame 255 (the capture stops).
+    assert_eq!(tally.gaps, 31);
+    assert_eq!(asm.stats().frames_partial, 2);
+}
+
+#[test]
+fn low_bandwidth_capture_is_three_consecutive_complete_frames() {
+    let (_, frames, health) = frames_of(
+        "OS-1-128_v2.3.0_1024x10_lb_n3.pcap",
+        "OS-1-128_v2.3.0_1024x10.json",
+    );
+    let ids: Vec<u16> = frames.iter().map(|f| f.frame_id).collect();
+    assert_eq!(ids, [1795, 1796, 1797]);
+    assert!(frames.iter().all(LidarFrame::is_complete));
+    assert_eq!(frames[0].init_id, 7_109_750, "init id matches the metadata");
+    // 1024×10: a turn is 100 ms, so consecutive frame starts are 100 ms ± 0.1 ms apart.
+    for w in frames.windows(2) {
+        let dt = w[1].start_time_ns().unwrap() - w[0].start_time_ns().unwrap();
+        assert!(
+            (dt as i64 - 100_000_000).abs() < 100_000,
+            "frame period {dt} ns"
+        );
+        let dt_host = w[1].time_ns - w[0].time_ns;
+        assert!(
+            (dt_host - 100_000_000).abs() < 1_000_000,
+            "host-clock period {dt_host} ns"
+        );
+    }
+    // Per-point time: within a frame, columns are on average 100 ms / 1024 apart.
+    let f = &frames[0];
+    let mean = (f.col_timestamp_ns[1023] - f.col_timestamp_ns[0]) as f64 / 1023.0;
+    assert!(
+        (mean - 97_656.0).abs() < 200.0,
+        "mean column spacing {mean} ns"
+    );
+    assert!(
+        f.col_timestamp_ns.windows(2).all(|w| w[1] > w[0]),
+        "column times increase"
+    );
+    assert_eq!(health.frames_good, 192);
+}
+
+#[test]
+fn imu_packets_measure_gravity() {
+    let imu: Vec<_> = datagrams("OS-2-128-U1_v2.3.0_1024x10.pcap")
+        .into_iter()
+        .filter(|(p, _)| *p == 7503)
+        .collect();
+    assert_eq!(imu.len(), 10);
+    let samples: Vec<_> = imu.iter().map(|(_, b)| parse_imu(b).unwrap()).collect();
+    for s in &samples {
+        // The sensor sits on a vehicle: near 1 g, rates of a few deg/s.
+        let g = s.accel_mps2.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!((g - 9.81).abs() < 0.5, "|f| = {g} m/s²");
+        let w = s.gyro_radps.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!(w < 0.1, "|ω| = {w} rad/s");
+        assert!(s.gyro_time_ns > s.accel_time_ns && s.accel_time_ns > s.sys_time_ns);
+    }
+    // 100 Hz IMU.
+    for w in samples.windows(2) {
+        assert_eq!(w[1].sys_time_ns - w[0].sys_time_ns, 10_000_000);
+    }
+}
+
+#[test]
+fn encoder_round_trips_every_capture() {
+    for (pcap, json, footer) in [
+        (
+            "OS-2-128-U1_v2.3.0_1024x10.pcap",
+            "OS-2-128-U1_v2.3.0_1024x10.json",
+            Footer::Placeholder,
+        ),
+        (
+            "OS-1-32-G_v2.1.1_1024x10.pcap",
+            "OS-1-32-G_v2.1.1_1024x10.json",
+            Footer::Placeholder,
+        ),
+        (
+            "OS-1-128_v2.3.0_1024x10_lb_n3.pcap",
+            "OS-1-128_v2.3.0_1024x10.json",
+            Footer::Placeholder,
+        ),
+        ("crc_test.pcap", "crc_test.json", Footer::Crc64),
+    ] {
+        let (info, frames, _) = frames_of(pcap, json);
+        let enc = PacketEncoder::new(&info, footer);
+        let mut asm = FrameAssembler::new(&info, true);
+        let mut packets = Vec::new();
+        for f in &frames {
+            packets.clear();
+            enc.encode(f, &mut packets).unwrap();
+            assert_eq!(packets.len(), info.packets_per_frame());
+            for p in &packets {
+                asm.push(p, f.host_time_ns);
+            }
+            asm.flush();
+            let mut g = asm.next_frame().unwrap();
+            assert_eq!(asm.take_tally().bad_crc, 0);
+            g.time_ns = f.time_ns;
+            // Packets of a partial frame that never came are sent with their columns invalid:
+            // the counts differ, every decoded value agrees.
+            g.packets_received = f.packets_received;
+            assert_eq!(&g, f, "{pcap} frame {}", f.frame_id);
+        }
+    }
+}
+
+#[test]
+fn encoder_reproduces_the_sensor_bytes() {
+    // Re-encoding a decoded frame gives the sensor's own bytes except where the sensor set
+    // bits the frame does not keep: header byte 12 (fw 3 alert flags, per packet; the CRC over
+    // it then differs too) and, in RNG19, the top byte of the range word (flag bits ≥ 24).
+    for (pcap, json, footer) in [
+        ("crc_test.pcap", "crc_test.json", Footer::Crc64),
+        (
+            "OS-2-128-U1_v2.3.0_1024x10.pcap",
+            "OS-2-128-U1_v2.3.0_1024x10.json",
+            Footer::Placeholder,
+        ),
+    ] {
+        let (info, frames, _) = frames_of(pcap, json);
+        let fmt = info
+            .profile
+            .format(info.pixels_per_column, info.columns_per_packet);
+        let enc = PacketEncoder::new(&info, footer);
+        let mut packets = Vec::new();
+        enc.encode(&frames[0], &mut packets).unwrap();
+        let real: Vec<_> = datagrams(pcap)
+            .into_iter()
+            .filter(|(p, _)| *p == 7502)
+            .map(|(_, b)| b)
+            .collect();
+        assert_eq!(packets.len(), info.packets_per_frame());
+        let mut same = 0usize;
+        for (ours, theirs) in packets.iter().zip(&real) {
+            assert_eq!(ours.len(), theirs.len());
+            let alert_differs = ours[12] != theirs[12];
+            for (i, (a, b)) in ours.iter().zip(theirs).enumerate() {
+                if a == b {
+                    same += 1;
+                    continue;
+                }
+                let in_footer = i >= ours.len() - 8;
+                let in_pixels = i >= fmt.packet_header && i < ours.len() - 32;
+                let range_top_byte = in_pixels && {
+                    let in_col = (i - fmt.packet_header) % fmt.col_size;
+                    in_col >= fmt.col_header && (in_col - fmt.col_header) % fmt.pixel_size == 3
+                };
+                let explained = i == 12
+                    || (in_footer && alert_differs)
+                    || (info.profile == LidarProfile::Rng19Rfl8Sig16Nir16 && range_top_byte);
+                assert!(
+                    explained,
+                    "{pcap}: byte {i} differs: ours {a:#04x}, sensor {b:#04x}"
+                );
+            }
+        }
+        let total = packets.len() * packets[0].len();
+        assert!(
+            same as f64 > 0.99 * total as f64,
+            "{pcap}: {same} of {total} bytes equal"
+        );
+    }
 }

@@ -80,7 +80,7 @@ impl PacketEncoder {
             b[4..7].copy_from_slice(&frame.init_id.to_le_bytes()[..3]);
             b[7..12].copy_from_slice(&frame.prod_sn.to_le_bytes()[..5]);
             b[18] = frame.thermal_shutdown & 0x0f;
-            b[19] = frame.shot_limiting & 0x0f;
+            b[19] = (frame.shot_limiting & 0x0f) << 4;
         }
         for i in 0..f.columns_per_packet {
             let m = slot * f.columns_per_packet + i;

@@ -41,6 +41,8 @@ pub struct PacketHeader {
     pub frame_id: u16,
     pub init_id: u32,
     pub prod_sn: u64,
+    /// fw ≥ 2.5: alert flags (byte 12); 0 before.
+    pub alert_flags: u8,
     pub countdown_thermal_shutdown: u8,
     pub countdown_shot_limiting: u8,
     pub thermal_shutdown: u8,
@@ -100,10 +102,12 @@ impl<'a> LidarPacket<'a> {
                 frame_id: u16_at(bytes, 2),
                 init_id: u32_at(bytes, 4) & 0x00ff_ffff,
                 prod_sn: u64_at(bytes, 7) & 0x00ff_ffff_ffff,
+                alert_flags: bytes[12],
                 countdown_thermal_shutdown: bytes[16],
                 countdown_shot_limiting: bytes[17],
+                // Bit fields as the current SDK reads them: bits 144..148 and 156..160.
                 thermal_shutdown: bytes[18] & 0x0f,
-                shot_limiting: bytes[19] & 0x0f,
+                shot_limiting: bytes[19] >> 4,
             }
         };
         let crc = if format.has_crc_footer() {

@@ -13,8 +13,8 @@
 //! eUDP profiles: 32-byte packet header, per column a 12-byte header, 32-byte packet footer:
 //! ```text
 //! header  0 u16 packet type (1 = lidar)  2 u16 frame id  4 u24 init id  7 u40 serial number
-//!        16 u8 countdown thermal shutdown  17 u8 countdown shot limiting
-//!        18 u4 thermal shutdown status     19 u4 shot limiting status
+//!        12 u8 alert flags (fw ≥ 2.5)  16 u8 countdown thermal shutdown  17 u8 countdown shot
+//!        limiting  18 bits 0-3 thermal shutdown status  19 bits 4-7 shot limiting status
 //! column  0 u64 timestamp ns  8 u16 measurement id  10 u16 status (bit 0 = valid)
 //! footer  last 8 bytes: CRC-64/XZ of everything before it (fw ≥ 3.0)
 //! RNG19_RFL8_SIG16_NIR16 pixel (12 B): 0 u32 range (low 19 bits) 4 u8 refl 6 u16 signal 8 u16 nir
