@@ -1,1 +1,608 @@
-//! config (being built).
+//! The estimator's configuration: one TOML file (the shipped `config.toml` documents every key
+//! with its unit and default). Raw TOML → typed `Config` (serde, unknown keys rejected) →
+//! `validate()` (ranges); every error names the key, its line and what is allowed.
+//!
+//! Key names follow what LiDAR-inertial users know (Kalibr's noise densities, FAST-LIO's
+//! `extrinsic_T`/`extrinsic_R`, `filter_size_surf`, `max_iteration`), all in SI units.
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Standard gravity for datasheet units (µg): 9.80665 m/s².
+pub const G0: f64 = 9.806_65;
+/// One degree per hour in rad/s.
+pub const DEG_PER_HOUR: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Geodetic origin of G (WGS-84).
+    pub origin: Origin,
+    #[serde(default)]
+    pub imu: ImuConfig,
+    #[serde(default)]
+    pub wheel: WheelConfig,
+    #[serde(default)]
+    pub alignment: AlignmentConfig,
+    #[serde(default)]
+    pub filter: FilterConfig,
+    #[serde(default)]
+    pub gnss: GnssConfig,
+    #[serde(default)]
+    pub enable: EnableConfig,
+    #[serde(default, rename = "lidar", skip_serializing_if = "Vec::is_empty")]
+    pub lidars: Vec<LidarConfig>,
+    #[serde(default, rename = "target", skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<TargetSurvey>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Origin {
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    /// Ellipsoidal height in m.
+    pub height_m: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    /// Nominal sample rate in Hz.
+    pub rate_hz: f64,
+    /// Angle random walk, rad/s/√Hz.
+    pub gyroscope_noise_density: f64,
+    /// Gyro bias random walk, rad/s²/√Hz.
+    pub gyroscope_random_walk: f64,
+    /// Velocity random walk, m/s²/√Hz.
+    pub accelerometer_noise_density: f64,
+    /// Accelerometer bias random walk, m/s³/√Hz.
+    pub accelerometer_random_walk: f64,
+    /// 1σ of the turn-on gyro bias, rad/s.
+    pub gyroscope_bias: f64,
+    /// 1σ of the turn-on accelerometer bias, m/s².
+    pub accelerometer_bias: f64,
+    /// A gap between samples longer than this (s) is bridged and counted.
+    pub max_gap_s: f64,
+}
+
+impl Default for ImuConfig {
+    /// The paper's Table 2 M-SINS: 0.015 °/h, 50 µg, 0.002 °/√h, 50 µg/√Hz, 100 Hz.
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            gyroscope_noise_density: 0.002 * std::f64::consts::PI / 180.0 / 60.0,
+            gyroscope_random_walk: 1e-10,
+            accelerometer_noise_density: 50e-6 * G0,
+            accelerometer_random_walk: 1e-6,
+            gyroscope_bias: 0.015 * DEG_PER_HOUR,
+            accelerometer_bias: 50e-6 * G0,
+            max_gap_s: 0.1,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WheelConfig {
+    pub rate_hz: f64,
+    pub pulses_per_revolution: f64,
+    /// Nominal wheel radius, m (the filter estimates a scale factor on it).
+    pub radius_m: f64,
+    pub track_width_m: f64,
+    /// 1σ speed noise as a fraction of the speed.
+    pub speed_noise: f64,
+    /// 1σ floor of the speed noise, m/s (quantisation of the pulse count).
+    pub speed_noise_floor_mps: f64,
+    /// 1σ of the non-holonomic constraints (lateral and vertical speed of O), m/s.
+    pub nonholonomic_sigma_mps: f64,
+    /// 1σ of the initial wheel scale factor error (fraction).
+    pub scale_factor_sigma: f64,
+    /// Random walk of the scale factor, 1/√s.
+    pub scale_factor_random_walk: f64,
+    /// χ² gate on the 3-dof wheel residual (16.27 = 99.9 %).
+    pub gate_chi2: f64,
+    /// Translation of O in I (`T_I_O`), m.
+    #[serde(rename = "extrinsic_T")]
+    pub extrinsic_t: [f64; 3],
+    /// Rotation of O in I (`R_I_O`), row-major.
+    #[serde(rename = "extrinsic_R")]
+    pub extrinsic_r: [f64; 9],
+}
+
+impl Default for WheelConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 20.0,
+            pulses_per_revolution: 2048.0,
+            radius_m: 0.4,
+            track_width_m: 1.6,
+            speed_noise: 0.003,
+            speed_noise_floor_mps: 0.005,
+            nonholonomic_sigma_mps: 0.02,
+            scale_factor_sigma: 0.01,
+            scale_factor_random_walk: 1e-5,
+            gate_chi2: 16.27,
+            extrinsic_t: [0.0; 3],
+            extrinsic_r: IDENTITY9,
+        }
+    }
+}
+
+const IDENTITY9: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+/// Where the start position comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PositionSource {
+    /// `alignment.position_m` in G.
+    #[default]
+    Configured,
+    /// The mean of the GNSS fixes during the static period.
+    Gnss,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlignmentConfig {
+    /// Length of the static period used for levelling and gyrocompassing, s.
+    pub static_duration_s: f64,
+    pub position_source: PositionSource,
+    /// Start position of I in G, m (with `position_source = "configured"`).
+    pub position_m: [f64; 3],
+    /// 1σ of the start position, m.
+    pub position_sigma_m: f64,
+}
+
+impl Default for AlignmentConfig {
+    fn default() -> Self {
+        Self {
+            static_duration_s: 60.0,
+            position_source: PositionSource::Configured,
+            position_m: [0.0; 3],
+            position_sigma_m: 0.01,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FilterConfig {
+    /// Iterations of the iterated update at most (FAST-LIO `max_iteration`).
+    pub max_iteration: u32,
+    /// ZUPT: wheels still and |ω − ω̄| below this over the window, rad/s.
+    pub zupt_gyro_threshold: f64,
+    /// ZUPT: |f| − g and its spread below this over the window, m/s².
+    pub zupt_accel_threshold: f64,
+    /// ZUPT: length of the window the detector looks at, s.
+    pub zupt_window_s: f64,
+    /// ZUPT: 1σ of the zero-velocity pseudo-measurement, m/s.
+    pub zupt_sigma_mps: f64,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            max_iteration: 4,
+            zupt_gyro_threshold: 2e-3,
+            zupt_accel_threshold: 0.05,
+            zupt_window_s: 0.5,
+            zupt_sigma_mps: 0.002,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GnssConfig {
+    /// Antenna position in I, m.
+    pub lever_arm_m: [f64; 3],
+    /// Fixes with NavSatStatus below this are ignored (−1 none, 0 fix, 1 SBAS, 2 GBAS/RTK).
+    pub min_status: i8,
+}
+
+impl Default for GnssConfig {
+    fn default() -> Self {
+        Self { lever_arm_m: [0.0; 3], min_status: 0 }
+    }
+}
+
+/// Ablation switches (the paper's Table 6); all on by default.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnableConfig {
+    /// Compensate the Earth rate and Coriolis in the mechanization.
+    pub earth_rate: bool,
+    /// Wheel-encoder velocity updates.
+    pub wheels: bool,
+    /// Non-holonomic constraints with the wheel update.
+    pub nonholonomic: bool,
+    /// Zero-velocity updates while stopped.
+    pub zupt: bool,
+    /// Gyrocompassing + levelling at start (off: start from the configured attitude).
+    pub alignment: bool,
+    pub lidar: bool,
+    pub targets: bool,
+    pub gnss: bool,
+}
+
+impl Default for EnableConfig {
+    fn default() -> Self {
+        Self {
+            earth_rate: true,
+            wheels: true,
+            nonholonomic: true,
+            zupt: true,
+            alignment: true,
+            lidar: true,
+            targets: true,
+            gnss: true,
+        }
+    }
+}
+
+impl EnableConfig {
+    /// The names `--disable` accepts, with the switch each turns off.
+    pub const NAMES: [&'static str; 8] =
+        ["earth-rate", "wheels", "nonholonomic", "zupt", "alignment", "lidar", "targets", "gnss"];
+
+    /// Turns off the named part (`earth-rate`, `wheels`, …).
+    pub fn disable(&mut self, name: &str) -> Result<()> {
+        let flag = match name.trim() {
+            "earth-rate" => &mut self.earth_rate,
+            "wheels" => &mut self.wheels,
+            "nonholonomic" => &mut self.nonholonomic,
+            "zupt" => &mut self.zupt,
+            "alignment" => &mut self.alignment,
+            "lidar" => &mut self.lidar,
+            "targets" => &mut self.targets,
+            "gnss" => &mut self.gnss,
+            other => bail!("unknown part {other:?} to disable; allowed: {}", Self::NAMES.join(", ")),
+        };
+        *flag = false;
+        Ok(())
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarConfig {
+    /// Topic `/lidar/<name>/points`.
+    pub name: String,
+    /// `os1-128`, `os1-64`, `os1-32`, `hap`.
+    pub model: String,
+    #[serde(default = "default_lidar_rate")]
+    pub rate_hz: f64,
+    /// Translation of L in I (`T_I_L`), m.
+    #[serde(rename = "extrinsic_T", default)]
+    pub extrinsic_t: [f64; 3],
+    /// Rotation of L in I (`R_I_L`), row-major.
+    #[serde(rename = "extrinsic_R", default = "identity9")]
+    pub extrinsic_r: [f64; 9],
+}
+
+fn default_lidar_rate() -> f64 {
+    10.0
+}
+fn identity9() -> [f64; 9] {
+    IDENTITY9
+}
+
+/// A spherical target's surveyed centre (what its UWB tag broadcasts).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSurvey {
+    pub id: u32,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub height_m: f64,
+    #[serde(default = "default_target_radius")]
+    pub radius_m: f64,
+}
+
+fn default_target_radius() -> f64 {
+    0.15
+}
+
+pub const LIDAR_MODELS: [&str; 4] = ["os1-128", "os1-64", "os1-32", "hap"];
+
+/// A pose from `extrinsic_T` / `extrinsic_R` (row-major), checked to be a rotation.
+pub fn extrinsic(t: &[f64; 3], r: &[f64; 9]) -> Result<Isometry3<f64>> {
+    let m = Matrix3::from_row_slice(r);
+    let err = (m.transpose() * m - Matrix3::identity()).abs().max();
+    if err > 1e-6 || m.determinant() < 0.0 {
+        bail!("extrinsic_R is not a rotation (|RᵀR − I| = {err:.2e}, det = {:.3})", m.determinant());
+    }
+    Ok(Isometry3::from_parts(
+        Translation3::from(Vector3::from_column_slice(t)),
+        UnitQuaternion::from_matrix(&m),
+    ))
+}
+
+/// Row-major 9 numbers of a rotation.
+pub fn rotation_row_major(q: &UnitQuaternion<f64>) -> [f64; 9] {
+    let m = q.to_rotation_matrix().into_inner();
+    let mut out = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r * 3 + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+impl WheelConfig {
+    /// `T_I_O`.
+    pub fn t_i_o(&self) -> Result<Isometry3<f64>> {
+        extrinsic(&self.extrinsic_t, &self.extrinsic_r)
+    }
+}
+
+impl LidarConfig {
+    /// `T_I_L`.
+    pub fn t_i_l(&self) -> Result<Isometry3<f64>> {
+        extrinsic(&self.extrinsic_t, &self.extrinsic_r)
+    }
+}
+
+/// One key path segment for error reporting.
+#[derive(Clone, Debug)]
+enum Seg {
+    Key(&'static str),
+    Index(usize),
+}
+
+struct Problem {
+    path: Vec<Seg>,
+    message: String,
+}
+
+fn path_text(path: &[Seg]) -> String {
+    let mut s = String::new();
+    for seg in path {
+        match seg {
+            Seg::Key(k) => {
+                if !s.is_empty() {
+                    s.push('.');
+                }
+                s.push_str(k);
+            }
+            Seg::Index(i) => s.push_str(&format!("[{i}]")),
+        }
+    }
+    s
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates config text; `source` names it in errors.
+    pub fn from_toml_str(text: &str, source: &str) -> Result<Config> {
+        let config: Config = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| line_of_offset(text, s.start));
+            let msg = e.message().to_string();
+            match line {
+                Some(l) => anyhow::anyhow!("{source}:{l}: {msg}"),
+                None => anyhow::anyhow!("{source}: {msg}"),
+            }
+        })?;
+        let problems = config.problems();
+        if !problems.is_empty() {
+            let mut out = String::new();
+            for p in &problems {
+                let line = line_of_path(text, &p.path).map(|l| format!(":{l}")).unwrap_or_default();
+                out.push_str(&format!("\n  {source}{line}: `{}`: {}", path_text(&p.path), p.message));
+            }
+            bail!("invalid configuration:{out}");
+        }
+        Ok(config)
+    }
+
+    /// The config as TOML text (what the simulator writes to DIR/config.toml).
+    pub fn to_toml_string(&self) -> Result<String> {
+        toml::to_string_pretty(self).context("cannot serialise the configuration")
+    }
+
+    /// The geodetic origin of G.
+    pub fn origin_geodetic(&self) -> crate::earth::Geodetic {
+        crate::earth::Geodetic::from_degrees(self.origin.latitude_deg, self.origin.longitude_deg, self.origin.height_m)
+    }
+
+    /// Checks ranges; an empty list means valid.
+    fn problems(&self) -> Vec<Problem> {
+        use Seg::*;
+        let mut out = Vec::new();
+        let mut check = |ok: bool, path: Vec<Seg>, allowed: String| {
+            if !ok {
+                out.push(Problem { path, message: allowed });
+            }
+        };
+        let o = &self.origin;
+        check((-90.0..=90.0).contains(&o.latitude_deg), vec![Key("origin"), Key("latitude_deg")], format!("{} is outside −90…90°", o.latitude_deg));
+        check((-180.0..=180.0).contains(&o.longitude_deg), vec![Key("origin"), Key("longitude_deg")], format!("{} is outside −180…180°", o.longitude_deg));
+        check((-12_000.0..=10_000.0).contains(&o.height_m), vec![Key("origin"), Key("height_m")], format!("{} m is outside −12 000…10 000 m", o.height_m));
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        let i = &self.imu;
+        check(positive(i.rate_hz) && i.rate_hz <= 10_000.0, vec![Key("imu"), Key("rate_hz")], "must be in (0, 10000] Hz".into());
+        for (k, v) in [
+            ("gyroscope_noise_density", i.gyroscope_noise_density),
+            ("gyroscope_random_walk", i.gyroscope_random_walk),
+            ("accelerometer_noise_density", i.accelerometer_noise_density),
+            ("accelerometer_random_walk", i.accelerometer_random_walk),
+            ("gyroscope_bias", i.gyroscope_bias),
+            ("accelerometer_bias", i.accelerometer_bias),
+        ] {
+            check(positive(v), vec![Key("imu"), Key(k)], "must be a positive number".into());
+        }
+        check(positive(i.max_gap_s), vec![Key("imu"), Key("max_gap_s")], "must be a positive number of seconds".into());
+        let w = &self.wheel;
+        for (k, v) in [
+            ("rate_hz", w.rate_hz),
+            ("pulses_per_revolution", w.pulses_per_revolution),
+            ("radius_m", w.radius_m),
+            ("track_width_m", w.track_width_m),
+            ("speed_noise", w.speed_noise),
+            ("nonholonomic_sigma_mps", w.nonholonomic_sigma_mps),
+            ("scale_factor_sigma", w.scale_factor_sigma),
+            ("gate_chi2", w.gate_chi2),
+        ] {
+            check(positive(v), vec![Key("wheel"), Key(k)], "must be a positive number".into());
+        }
+        check(non_negative(w.speed_noise_floor_mps), vec![Key("wheel"), Key("speed_noise_floor_mps")], "must be ≥ 0".into());
+        check(non_negative(w.scale_factor_random_walk), vec![Key("wheel"), Key("scale_factor_random_walk")], "must be ≥ 0".into());
+        if let Err(e) = w.t_i_o() {
+            check(false, vec![Key("wheel"), Key("extrinsic_R")], e.to_string());
+        }
+        let a = &self.alignment;
+        check(non_negative(a.static_duration_s) && a.static_duration_s <= 3600.0, vec![Key("alignment"), Key("static_duration_s")], "must be in [0, 3600] s".into());
+        check(positive(a.position_sigma_m), vec![Key("alignment"), Key("position_sigma_m")], "must be a positive number".into());
+        check(a.position_m.iter().all(|v| v.is_finite()), vec![Key("alignment"), Key("position_m")], "must be finite".into());
+        let f = &self.filter;
+        check((1..=50).contains(&f.max_iteration), vec![Key("filter"), Key("max_iteration")], "must be in 1…50".into());
+        for (k, v) in [
+            ("zupt_gyro_threshold", f.zupt_gyro_threshold),
+            ("zupt_accel_threshold", f.zupt_accel_threshold),
+            ("zupt_window_s", f.zupt_window_s),
+            ("zupt_sigma_mps", f.zupt_sigma_mps),
+        ] {
+            check(positive(v), vec![Key("filter"), Key(k)], "must be a positive number".into());
+        }
+        check((-1..=2).contains(&self.gnss.min_status), vec![Key("gnss"), Key("min_status")], "must be −1, 0, 1 or 2".into());
+        for (n, l) in self.lidars.iter().enumerate() {
+            check(!l.name.is_empty() && l.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'), vec![Key("lidar"), Index(n), Key("name")], "must be a non-empty name of letters, digits, '_' or '-'".into());
+            check(LIDAR_MODELS.contains(&l.model.as_str()), vec![Key("lidar"), Index(n), Key("model")], format!("unknown model {:?}; allowed: {}", l.model, LIDAR_MODELS.join(", ")));
+            check(positive(l.rate_hz) && l.rate_hz <= 100.0, vec![Key("lidar"), Index(n), Key("rate_hz")], "must be in (0, 100] Hz".into());
+            if let Err(e) = l.t_i_l() {
+                check(false, vec![Key("lidar"), Index(n), Key("extrinsic_R")], e.to_string());
+            }
+            if self.lidars[..n].iter().any(|o| o.name == l.name) {
+                check(false, vec![Key("lidar"), Index(n), Key("name")], format!("{:?} is used twice", l.name));
+            }
+        }
+        for (n, t) in self.targets.iter().enumerate() {
+            check((-90.0..=90.0).contains(&t.latitude_deg), vec![Key("target"), Index(n), Key("latitude_deg")], "outside −90…90°".into());
+            check((-180.0..=180.0).contains(&t.longitude_deg), vec![Key("target"), Index(n), Key("longitude_deg")], "outside −180…180°".into());
+            check(t.height_m.is_finite(), vec![Key("target"), Index(n), Key("height_m")], "must be finite".into());
+            check(positive(t.radius_m) && t.radius_m < 5.0, vec![Key("target"), Index(n), Key("radius_m")], "must be in (0, 5) m".into());
+            if self.targets[..n].iter().any(|o| o.id == t.id) {
+                check(false, vec![Key("target"), Index(n), Key("id")], format!("target id {} is used twice", t.id));
+            }
+        }
+        out
+    }
+}
+
+/// 1-based line of a byte offset.
+pub fn line_of_offset(text: &str, offset: usize) -> usize {
+    text.as_bytes()[..offset.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1
+}
+
+/// The line where the key at `path` is written, if it is written (else the nearest parent's).
+fn line_of_path(text: &str, path: &[Seg]) -> Option<usize> {
+    use toml::de::{DeTable, DeValue};
+    let root = DeTable::parse(text).ok()?;
+    let mut table: &DeTable = root.get_ref();
+    let mut best: Option<usize> = None;
+    let mut i = 0;
+    while i < path.len() {
+        let Seg::Key(k) = path[i] else { return best };
+        let (key, value) = table.iter().find(|(key, _)| key.get_ref().as_ref() == k)?;
+        best = Some(line_of_offset(text, key.span().start));
+        let mut v = value;
+        if let Some(Seg::Index(n)) = path.get(i + 1) {
+            let DeValue::Array(items) = v.get_ref() else { return best };
+            v = items.get(*n)?;
+            best = Some(line_of_offset(text, v.span().start));
+            i += 1;
+        }
+        match v.get_ref() {
+            DeValue::Table(t) => table = t,
+            _ => return best,
+        }
+        i += 1;
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n";
+
+    #[test]
+    fn minimal_config_gets_defaults() {
+        let c = Config::from_toml_str(MINIMAL, "t.toml").unwrap();
+        assert_eq!(c.imu, ImuConfig::default());
+        assert!(c.enable.earth_rate);
+        // 0.015 °/h in rad/s.
+        assert!((c.imu.gyroscope_bias - 7.2722e-8).abs() < 1e-11);
+    }
+
+    #[test]
+    fn roundtrip_through_toml() {
+        let mut c = Config::from_toml_str(MINIMAL, "t").unwrap();
+        c.lidars.push(LidarConfig { name: "front".into(), model: "os1-128".into(), rate_hz: 10.0, extrinsic_t: [1.0, 0.0, 0.5], extrinsic_r: IDENTITY9 });
+        c.targets.push(TargetSurvey { id: 3, latitude_deg: 39.001, longitude_deg: 110.0, height_m: 1190.0, radius_m: 0.15 });
+        let text = c.to_toml_string().unwrap();
+        assert_eq!(Config::from_toml_str(&text, "t").unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_key_names_key_and_line() {
+        let text = format!("{MINIMAL}[imu]\nrate_hz = 100.0\ngyro_noise = 1.0\n");
+        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        assert!(err.contains("c.toml:7") && err.contains("gyro_noise"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_names_line() {
+        let text = format!("{MINIMAL}[wheel]\nradius_m = \"big\"\n");
+        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        assert!(err.contains("c.toml:6"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_names_key_line_and_allowed() {
+        let text = format!("{MINIMAL}[wheel]\nrate_hz = 20.0\nradius_m = -0.4\n[[lidar]]\nname = \"front\"\nmodel = \"velodyne\"\n");
+        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        assert!(err.contains("c.toml:7: `wheel.radius_m`: must be a positive number"), "{err}");
+        assert!(err.contains("c.toml:10: `lidar[0].model`: unknown model \"velodyne\""), "{err}");
+    }
+
+    #[test]
+    fn disable_names() {
+        let mut e = EnableConfig::default();
+        e.disable("earth-rate").unwrap();
+        e.disable("wheels").unwrap();
+        assert!(!e.earth_rate && !e.wheels && e.zupt);
+        assert!(e.disable("magic").unwrap_err().to_string().contains("allowed"));
+    }
+
+    #[test]
+    fn shipped_config_parses_and_documents_every_key() {
+        let text = include_str!("../config.toml");
+        let shipped = Config::from_toml_str(text, "config.toml").unwrap();
+        // Every key the serialiser writes appears in the shipped file (commented or not).
+        let mut full = shipped.clone();
+        full.lidars.push(LidarConfig { name: "x".into(), model: "hap".into(), rate_hz: 10.0, extrinsic_t: [0.0; 3], extrinsic_r: IDENTITY9 });
+        full.targets.push(TargetSurvey { id: 1, latitude_deg: 0.0, longitude_deg: 0.0, height_m: 0.0, radius_m: 0.15 });
+        for line in full.to_toml_string().unwrap().lines() {
+            if let Some((key, _)) = line.split_once(" = ") {
+                assert!(text.contains(&format!("{} =", key.trim())), "config.toml does not document `{}`", key.trim());
+            }
+        }
+        // Its values are the defaults.
+        assert_eq!(shipped.imu, ImuConfig::default());
+        assert_eq!(shipped.wheel, WheelConfig::default());
+        assert_eq!(shipped.filter, FilterConfig::default());
+        assert_eq!(shipped.alignment, AlignmentConfig::default());
+    }
+}
