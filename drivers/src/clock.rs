@@ -132,6 +132,9 @@ pub struct ClockMap {
     last_x: f64,
     n: u64,
     outside_in_a_row: u32,
+    /// Last (sensor, mapped) pair, for the monotonic guard.
+    last_sensor_ns: i64,
+    last_mapped_ns: i64,
 }
 
 impl ClockMap {
@@ -150,6 +153,8 @@ impl ClockMap {
             last_x: 0.0,
             n: 0,
             outside_in_a_row: 0,
+            last_sensor_ns: i64::MIN,
+            last_mapped_ns: i64::MIN,
         })
     }
 
@@ -188,12 +193,27 @@ impl ClockMap {
         self.finish(sensor_ns, host_rx_ns, predicted, late)
     }
 
+    /// A recording replayed without its arrival times: the sensor clock is the only clock.
+    /// The first sample is anchored at `host_rx_ns` (the replay's start), every later one
+    /// follows the sensor clock exactly, so a replay keeps the sensor's own spacing.
+    pub fn map_replay(&mut self, sensor_ns: i64, host_rx_ns: i64) -> Mapped {
+        if !self.started {
+            self.restart(sensor_ns, host_rx_ns.saturating_sub(sensor_ns));
+        }
+        Mapped {
+            host_ns: sensor_ns
+                .saturating_add(self.y0)
+                .saturating_add(self.cfg.offset_ns),
+            late: false,
+        }
+    }
+
     /// Current rate error of the sensor clock (host s per sensor s − 1), for health reports.
     pub fn drift(&self) -> f64 {
         self.slope_ns_per_s() * 1e-9
     }
 
-    fn finish(&self, sensor_ns: i64, host_rx_ns: i64, predicted_y: f64, late: bool) -> Mapped {
+    fn finish(&mut self, sensor_ns: i64, host_rx_ns: i64, predicted_y: f64, late: bool) -> Mapped {
         // Rounding a value of at most a few 1e9 to i64 is exact enough (sub-ns).
         let predicted_rx = sensor_ns
             .saturating_add(self.y0)
@@ -205,10 +225,15 @@ impl ClockMap {
         } else {
             predicted_rx
         };
-        Mapped {
-            host_ns: causal.saturating_add(self.cfg.offset_ns),
-            late,
+        let mut host_ns = causal.saturating_add(self.cfg.offset_ns);
+        // While the line is young (few samples) or just restarted, its offset moves by more
+        // than a sample period; the filter must still see time go forward with the sensor.
+        if sensor_ns > self.last_sensor_ns && host_ns <= self.last_mapped_ns {
+            host_ns = self.last_mapped_ns.saturating_add(1);
         }
+        self.last_sensor_ns = sensor_ns;
+        self.last_mapped_ns = host_ns;
+        Mapped { host_ns, late }
     }
 
     fn restart(&mut self, sensor_ns: i64, diff: i64) {

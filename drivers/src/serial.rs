@@ -26,6 +26,9 @@ pub struct Chunk {
     pub len: usize,
     /// Host time the last byte of the chunk was there, ns.
     pub host_rx_ns: i64,
+    /// True when `host_rx_ns` was measured; false for a replay, whose times are only the
+    /// line-rate estimate (decoders with a sensor clock then follow that clock instead).
+    pub live: bool,
 }
 
 /// A byte stream. `Ok(None)` is the end of the stream; a chunk of length 0 means nothing
@@ -94,12 +97,14 @@ impl ByteSource for LiveSerial {
                     return Ok(Some(Chunk {
                         len,
                         host_rx_ns: self.clock.now_ns(),
+                        live: true,
                     }));
                 }
                 Err(e) if e.kind() == ErrorKind::TimedOut || e.kind() == ErrorKind::WouldBlock => {
                     return Ok(Some(Chunk {
                         len: 0,
                         host_rx_ns: self.clock.now_ns(),
+                        live: true,
                     }));
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
@@ -162,6 +167,7 @@ impl<R: Read> ByteSource for ReplayBytes<R> {
             host_rx_ns: self
                 .t0_ns
                 .saturating_add(i64::try_from(elapsed).unwrap_or(i64::MAX)),
+            live: false,
         }))
     }
 }
@@ -170,8 +176,8 @@ impl<R: Read> ByteSource for ReplayBytes<R> {
 /// (it counts them in its [`Health`]).
 pub trait StreamDecoder {
     type Item;
-    /// Consumes `bytes` that arrived at `host_rx_ns`, appending decoded items to `out`.
-    fn push(&mut self, bytes: &[u8], host_rx_ns: i64, out: &mut VecDeque<Stamped<Self::Item>>);
+    /// Consumes `bytes` that arrived together, appending decoded items to `out`.
+    fn push(&mut self, bytes: &[u8], rx: Chunk, out: &mut VecDeque<Stamped<Self::Item>>);
     /// The stream ended: flush what is complete, count what is not.
     fn finish(&mut self, _out: &mut VecDeque<Stamped<Self::Item>>) {}
     fn health(&self) -> &Arc<Health>;
@@ -225,8 +231,7 @@ impl<D: StreamDecoder, B: ByteSource> Source for StreamSource<D, B> {
                 Some(Chunk { len: 0, .. }) => return Ok(Next::Idle),
                 Some(c) => {
                     let n = c.len.min(self.buf.len());
-                    self.decoder
-                        .push(&self.buf[..n], c.host_rx_ns, &mut self.pending);
+                    self.decoder.push(&self.buf[..n], c, &mut self.pending);
                 }
             }
         }
@@ -250,6 +255,7 @@ mod tests {
         assert_eq!(c1.len, 64);
         // 64 bytes × 10 bits at 115200 bit/s = 5.5556 ms.
         assert_eq!(c1.host_rx_ns, 1_000 + 5_555_555);
+        assert!(!c1.live);
         let c2 = r.read_chunk(&mut buf).expect("read").expect("not at end");
         assert_eq!(c2.len, 36);
         assert_eq!(c2.host_rx_ns, 1_000 + 8_680_555);

@@ -16,7 +16,7 @@ use super::KvhConfig;
 use super::frame::{self, Format, Frame, MAX_LEN};
 use crate::clock::ClockMap;
 use crate::health::{Health, HealthSnapshot};
-use crate::serial::StreamDecoder;
+use crate::serial::{Chunk, StreamDecoder};
 use crate::source::{ImuSample, Stamped};
 use anyhow::Result;
 use std::collections::VecDeque;
@@ -114,7 +114,7 @@ fn find_header(b: &[u8]) -> usize {
 impl StreamDecoder for KvhDecoder {
     type Item = ImuSample;
 
-    fn push(&mut self, bytes: &[u8], host_rx_ns: i64, out: &mut VecDeque<Stamped<ImuSample>>) {
+    fn push(&mut self, bytes: &[u8], rx: Chunk, out: &mut VecDeque<Stamped<ImuSample>>) {
         if self.start > 0 && self.start * 2 > self.buf.len() {
             self.buf.drain(..self.start);
             self.start = 0;
@@ -150,7 +150,11 @@ impl StreamDecoder for KvhDecoder {
                         continue;
                     }
                     let sensor_ns = self.sensor_time_ns(&f, &mut tally);
-                    let m = self.clock.map(sensor_ns, host_rx_ns);
+                    let m = if rx.live {
+                        self.clock.map(sensor_ns, rx.host_rx_ns)
+                    } else {
+                        self.clock.map_replay(sensor_ns, rx.host_rx_ns)
+                    };
                     tally.late += u64::from(m.late);
                     tally.frames_good += 1;
                     out.push_back(Stamped {
@@ -257,8 +261,13 @@ mod tests {
         let mut out = VecDeque::new();
         for (bytes, t) in pieces {
             let (a, b) = bytes.split_at(bytes.len().min(17));
-            d.push(a, *t, &mut out);
-            d.push(b, *t, &mut out);
+            let rx = Chunk {
+                len: bytes.len(),
+                host_rx_ns: *t,
+                live: true,
+            };
+            d.push(a, rx, &mut out);
+            d.push(b, rx, &mut out);
         }
         d.finish(&mut out);
         (out.into_iter().collect(), d.health().snapshot())
@@ -345,7 +354,12 @@ mod tests {
         let mut out = VecDeque::new();
         let junk = [0xFEu8; 1000];
         for _ in 0..100 {
-            d.push(&junk, 0, &mut out);
+            let rx = Chunk {
+                len: junk.len(),
+                host_rx_ns: 0,
+                live: true,
+            };
+            d.push(&junk, rx, &mut out);
         }
         assert!(d.buf.len() - d.start <= 4 * MAX_LEN);
         assert!(out.is_empty());
