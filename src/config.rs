@@ -221,8 +221,6 @@ pub struct EnableConfig {
     pub nonholonomic: bool,
     /// Zero-velocity updates while stopped.
     pub zupt: bool,
-    /// Gyrocompassing + levelling at start (off: start from the configured attitude).
-    pub alignment: bool,
     pub lidar: bool,
     pub targets: bool,
     pub gnss: bool,
@@ -235,7 +233,6 @@ impl Default for EnableConfig {
             wheels: true,
             nonholonomic: true,
             zupt: true,
-            alignment: true,
             lidar: true,
             targets: true,
             gnss: true,
@@ -245,8 +242,8 @@ impl Default for EnableConfig {
 
 impl EnableConfig {
     /// The names `--disable` accepts, with the switch each turns off.
-    pub const NAMES: [&'static str; 8] =
-        ["earth-rate", "wheels", "nonholonomic", "zupt", "alignment", "lidar", "targets", "gnss"];
+    pub const NAMES: [&'static str; 7] =
+        ["earth-rate", "wheels", "nonholonomic", "zupt", "lidar", "targets", "gnss"];
 
     /// Turns off the named part (`earth-rate`, `wheels`, …).
     pub fn disable(&mut self, name: &str) -> Result<()> {
@@ -255,7 +252,6 @@ impl EnableConfig {
             "wheels" => &mut self.wheels,
             "nonholonomic" => &mut self.nonholonomic,
             "zupt" => &mut self.zupt,
-            "alignment" => &mut self.alignment,
             "lidar" => &mut self.lidar,
             "targets" => &mut self.targets,
             "gnss" => &mut self.gnss,

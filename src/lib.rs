@@ -6,10 +6,12 @@
 
 pub mod config;
 pub mod earth;
+pub mod estimator;
 pub mod eval;
 pub mod filter;
 pub mod ins;
 pub mod log;
 pub mod math;
+pub mod replay;
 pub mod sensors;
 pub mod sim;

@@ -1,1 +1,12 @@
-//! filter (being built).
+//! The error-state Kalman filter (iESKF) of the frontend: nominal state and its error state,
+//! propagation by the INS, and the generic iterated update that every measurement model
+//! (wheels, zero velocity, and later the LiDAR) plugs into.
+
+pub mod alignment;
+pub mod eskf;
+pub mod state;
+pub mod wheel;
+pub mod zupt;
+
+pub use eskf::{Eskf, MeasurementModel, NormalEquations, ProcessNoise, UpdateOutcome};
+pub use state::{Cov, ErrorVec, N, State, idx};

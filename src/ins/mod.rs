@@ -1,1 +1,7 @@
-//! ins (being built).
+//! Strapdown INS in the Earth-fixed ENU frame G (DESIGN.md): the gyro's Earth-rate term is
+//! removed, gravity is WGS-84 normal gravity at the current position (curvature-correct), and
+//! Coriolis −2 ω_ie × v is kept.
+
+mod mechanization;
+
+pub use mechanization::{ImuIncrement, Mechanization, NavState};

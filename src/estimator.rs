@@ -1,0 +1,383 @@
+//! The frontend estimator: takes measurements in time order, aligns at rest, then runs the
+//! error-state filter (INS propagation, wheel + non-holonomic updates, ZUPT), and gives one pose
+//! per IMU sample — during alignment too, flagged not aligned.
+//!
+//! Bad input is counted and logged once per kind, never a panic or a NaN in the state:
+//! non-finite or out-of-order IMU samples are dropped, gaps are bridged by holding the last
+//! sample, wheel counters that jump are rejected, wheel speeds that fail the χ² gate (slip) are
+//! rejected, and a filter that diverges goes back to its last good state.
+
+use crate::config::{Config, PositionSource};
+use crate::earth::{EnuFrame, Geodetic};
+use crate::filter::alignment::StaticAccumulator;
+use crate::filter::wheel::{TickRejection, WheelOdometer, WheelVelocity};
+use crate::filter::zupt::{ZeroVelocity, ZeroVelocityDetector};
+use crate::filter::{Cov, Eskf, ProcessNoise, State, UpdateOutcome, idx};
+use crate::ins::Mechanization;
+use crate::sensors::{GnssFix, ImuSample, Measurement, TimeNs, WheelTicks};
+use anyhow::Result;
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+/// What the estimator says about each IMU instant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseEstimate {
+    pub t: TimeNs,
+    /// T_G_I.
+    pub pose: Isometry3<f64>,
+    pub velocity: Vector3<f64>,
+    pub aligned: bool,
+}
+
+/// Counted events (written to the replay's summary; later published as health).
+#[derive(Clone, Debug, Default, Serialize, PartialEq, Eq)]
+pub struct Counters {
+    pub imu_samples: u64,
+    pub imu_non_finite: u64,
+    pub imu_out_of_order: u64,
+    pub imu_duplicate: u64,
+    pub imu_gaps_bridged: u64,
+    pub wheel_updates: u64,
+    pub wheel_rejected_gate: u64,
+    pub wheel_rejected_jump: u64,
+    pub wheel_rejected_gap: u64,
+    pub wheel_out_of_order: u64,
+    pub wheel_failed: u64,
+    pub zupt_updates: u64,
+    pub filter_resets: u64,
+    pub gnss_fixes_used: u64,
+    pub gnss_fixes_ignored: u64,
+    pub lidar_scans_unused: u64,
+    pub beacons_unused: u64,
+}
+
+enum Phase {
+    Aligning { acc: StaticAccumulator, buffer: Vec<ImuSample>, gnss: Vec<Vector3<f64>> },
+    Navigating(Box<Eskf>),
+}
+
+pub struct Estimator {
+    cfg: Config,
+    frame: EnuFrame,
+    phase: Phase,
+    last_imu: Option<ImuSample>,
+    odometer: WheelOdometer,
+    detector: ZeroVelocityDetector,
+    t_i_o: Isometry3<f64>,
+    last_zupt: TimeNs,
+    counters: Counters,
+    /// Kinds of bad input already logged (log once, count always).
+    logged: u32,
+}
+
+const LOG_NAN: u32 = 1;
+const LOG_ORDER: u32 = 2;
+const LOG_GAP: u32 = 4;
+const LOG_SLIP: u32 = 8;
+const LOG_JUMP: u32 = 16;
+const LOG_MOVED: u32 = 32;
+
+/// ZUPT at most this often while stopped: the updates are strongly correlated at IMU rate.
+const ZUPT_PERIOD_NS: i64 = 100_000_000;
+
+impl Estimator {
+    pub fn new(cfg: &Config) -> Result<Self> {
+        let frame = EnuFrame::new(cfg.origin_geodetic());
+        let window = (cfg.filter.zupt_window_s * cfg.imu.rate_hz).round().max(2.0) as usize;
+        let expected = (cfg.alignment.static_duration_s * cfg.imu.rate_hz * 1.2) as usize + 16;
+        Ok(Self {
+            t_i_o: cfg.wheel.t_i_o()?,
+            frame,
+            phase: Phase::Aligning { acc: StaticAccumulator::default(), buffer: Vec::with_capacity(expected), gnss: Vec::new() },
+            last_imu: None,
+            odometer: WheelOdometer::new(&cfg.wheel),
+            detector: ZeroVelocityDetector::new(window, cfg.filter.zupt_gyro_threshold, cfg.filter.zupt_accel_threshold),
+            last_zupt: i64::MIN,
+            counters: Counters::default(),
+            logged: 0,
+            cfg: cfg.clone(),
+        })
+    }
+
+    pub fn counters(&self) -> Counters {
+        let mut c = self.counters.clone();
+        if let Phase::Navigating(f) = &self.phase {
+            c.filter_resets = f.resets();
+        }
+        c
+    }
+
+    pub fn is_aligned(&self) -> bool {
+        matches!(self.phase, Phase::Navigating(_))
+    }
+
+    /// The filter, once aligned.
+    pub fn filter(&self) -> Option<&Eskf> {
+        match &self.phase {
+            Phase::Navigating(f) => Some(f),
+            Phase::Aligning { .. } => None,
+        }
+    }
+
+    fn log_once(&mut self, kind: u32, msg: &str) {
+        if self.logged & kind == 0 {
+            self.logged |= kind;
+            tracing::warn!("{msg} (counted; logged once)");
+        }
+    }
+
+    /// Feeds one measurement; `out` receives a pose per accepted IMU sample.
+    pub fn handle(&mut self, m: &Measurement, out: &mut dyn FnMut(&PoseEstimate)) {
+        match m {
+            Measurement::Imu(s) => self.on_imu(s, out),
+            Measurement::Wheel(w) => self.on_wheel(w),
+            Measurement::Gnss(g) => self.on_gnss(g),
+            Measurement::Lidar(_) => self.counters.lidar_scans_unused += 1,
+            Measurement::Beacon(_) => self.counters.beacons_unused += 1,
+            Measurement::Truth(_) => {}
+        }
+    }
+
+    fn on_imu(&mut self, s: &ImuSample, out: &mut dyn FnMut(&PoseEstimate)) {
+        if !(s.gyro.iter().chain(s.accel.iter()).all(|v| v.is_finite())) {
+            self.counters.imu_non_finite += 1;
+            self.log_once(LOG_NAN, "IMU sample with NaN or infinity dropped");
+            return;
+        }
+        if let Some(prev) = self.last_imu {
+            if s.t == prev.t {
+                self.counters.imu_duplicate += 1;
+                self.log_once(LOG_ORDER, "IMU sample repeated or out of order dropped");
+                return;
+            }
+            if s.t < prev.t {
+                self.counters.imu_out_of_order += 1;
+                self.log_once(LOG_ORDER, "IMU sample repeated or out of order dropped");
+                return;
+            }
+            let gap = (s.t - prev.t) as f64 * 1e-9;
+            if gap > self.cfg.imu.max_gap_s {
+                self.counters.imu_gaps_bridged += 1;
+                self.log_once(LOG_GAP, &format!("IMU gap of {gap:.3} s bridged by holding the last sample"));
+                self.bridge(&prev, s);
+            }
+        }
+        self.counters.imu_samples += 1;
+        self.detector.push_imu(&s.gyro, &s.accel);
+        let prev = self.last_imu.replace(*s);
+        let estimate = match &mut self.phase {
+            Phase::Aligning { acc, buffer, .. } => {
+                acc.add(s.t, &s.gyro, &s.accel);
+                buffer.push(*s);
+                let done = acc.duration_s() >= self.cfg.alignment.static_duration_s;
+                let pose = self.provisional_pose();
+                if done {
+                    self.finish_alignment();
+                }
+                PoseEstimate { t: s.t, pose, velocity: Vector3::zeros(), aligned: false }
+            }
+            Phase::Navigating(f) => {
+                if let Some(p) = prev
+                    && p.t < s.t
+                {
+                    f.propagate(&p, s);
+                    if !f.healthy() {
+                        f.reset("non-finite state after propagation");
+                    }
+                }
+                if self.cfg.enable.zupt && self.detector.is_stationary() && s.t - self.last_zupt >= ZUPT_PERIOD_NS {
+                    self.last_zupt = s.t;
+                    let max_iter = self.cfg.filter.max_iteration;
+                    if let UpdateOutcome::Accepted { .. } = f.update(&mut ZeroVelocity { sigma: self.cfg.filter.zupt_sigma_mps }, max_iter, None) {
+                        self.counters.zupt_updates += 1;
+                    }
+                }
+                let x = &f.x;
+                PoseEstimate { t: s.t, pose: pose_of(&x.nav.p, &x.nav.r), velocity: x.nav.v, aligned: true }
+            }
+        };
+        out(&estimate);
+    }
+
+    /// Propagates across a gap by holding `prev` at the nominal rate up to just before `next`.
+    fn bridge(&mut self, prev: &ImuSample, next: &ImuSample) {
+        let Phase::Navigating(f) = &mut self.phase else { return };
+        let step = (1e9 / self.cfg.imu.rate_hz) as i64;
+        let mut a = *prev;
+        while a.t + step < next.t {
+            let b = ImuSample { t: a.t + step, ..*prev };
+            f.propagate(&a, &b);
+            a = b;
+        }
+        self.last_imu = Some(a);
+    }
+
+    /// During alignment: the start position and the attitude from the means so far.
+    fn provisional_pose(&self) -> Isometry3<f64> {
+        let p = self.start_position();
+        let r = match &self.phase {
+            Phase::Aligning { acc, .. } => acc
+                .align(&self.frame.gravity(&p), &self.mechanization_earth_rate(), 0.0)
+                .map_or(Matrix3::identity(), |a| a.r_g_i),
+            Phase::Navigating(f) => f.x.nav.r,
+        };
+        pose_of(&p, &r)
+    }
+
+    fn mechanization_earth_rate(&self) -> Vector3<f64> {
+        if self.cfg.enable.earth_rate { self.frame.earth_rate() } else { Vector3::zeros() }
+    }
+
+    fn start_position(&self) -> Vector3<f64> {
+        if let Phase::Aligning { gnss, .. } = &self.phase
+            && self.cfg.alignment.position_source == PositionSource::Gnss
+            && !gnss.is_empty()
+        {
+            return gnss.iter().sum::<Vector3<f64>>() / gnss.len() as f64;
+        }
+        Vector3::from_column_slice(&self.cfg.alignment.position_m)
+    }
+
+    /// Coarse alignment from the static means, then fine alignment: the buffered static samples
+    /// are run through the filter again with zero-velocity updates, refining tilt and biases.
+    fn finish_alignment(&mut self) {
+        let p0 = self.start_position();
+        let Phase::Aligning { acc, buffer, .. } = &mut self.phase else { return };
+        let buffer = std::mem::take(buffer);
+        let earth = if self.cfg.enable.earth_rate { self.frame.earth_rate() } else { Vector3::zeros() };
+        let Some(coarse) = acc.align(&self.frame.gravity(&p0), &earth, 0.0) else { return };
+        let mech = Mechanization::new(self.frame.clone(), self.cfg.enable.earth_rate);
+        let noise = ProcessNoise::from_config(&self.cfg.imu, &self.cfg.wheel);
+        let imu = &self.cfg.imu;
+        let lat = self.frame.origin().lat;
+        let g = 9.8;
+        let tilt_sigma = (imu.accelerometer_bias / g).max(1e-5) * 2.0;
+        let heading_sigma = if self.cfg.enable.earth_rate {
+            let omega_h = crate::earth::OMEGA_IE * lat.cos();
+            let noise = imu.gyroscope_noise_density / coarse.duration_s.max(1.0).sqrt();
+            ((imu.gyroscope_bias.powi(2) + noise.powi(2)).sqrt() / omega_h).clamp(1e-4, 0.5) * 2.0
+        } else {
+            0.5
+        };
+        let mut p = Cov::zeros();
+        let set = |p: &mut Cov, start: usize, len: usize, sigma: f64| {
+            for i in start..start + len {
+                p[(i, i)] = sigma * sigma;
+            }
+        };
+        let ps = self.cfg.alignment.position_sigma_m;
+        set(&mut p, idx::P, 3, ps);
+        set(&mut p, idx::TH, 2, tilt_sigma);
+        set(&mut p, idx::TH + 2, 1, heading_sigma);
+        set(&mut p, idx::V, 3, 0.01);
+        set(&mut p, idx::BG, 3, imu.gyroscope_bias);
+        set(&mut p, idx::BA, 3, imu.accelerometer_bias);
+        set(&mut p, idx::S, 1, self.cfg.wheel.scale_factor_sigma);
+        let mut eskf = Eskf::new(State::new(p0, coarse.r_g_i, Vector3::zeros()), p, mech, noise);
+        let zupt_sigma = self.cfg.filter.zupt_sigma_mps;
+        let max_iter = self.cfg.filter.max_iteration;
+        let mut last_zupt = i64::MIN;
+        for w in buffer.windows(2) {
+            eskf.propagate(&w[0], &w[1]);
+            if self.cfg.enable.zupt && w[1].t - last_zupt >= ZUPT_PERIOD_NS {
+                last_zupt = w[1].t;
+                if let UpdateOutcome::Accepted { .. } = eskf.update(&mut ZeroVelocity { sigma: zupt_sigma }, max_iter, None) {
+                    self.counters.zupt_updates += 1;
+                }
+            }
+        }
+        tracing::info!(
+            samples = coarse.samples,
+            duration_s = coarse.duration_s,
+            heading_sigma_deg = heading_sigma.to_degrees() / 2.0,
+            "aligned: levelled and gyrocompassed, refined with zero-velocity updates"
+        );
+        self.last_zupt = last_zupt;
+        self.phase = Phase::Navigating(Box::new(eskf));
+    }
+
+    fn on_wheel(&mut self, w: &WheelTicks) {
+        let speed = match self.odometer.push(w) {
+            Ok(Some(s)) => s,
+            Ok(None) => return,
+            Err(TickRejection::OutOfOrder) => {
+                self.counters.wheel_out_of_order += 1;
+                return;
+            }
+            Err(TickRejection::Gap) => {
+                self.counters.wheel_rejected_gap += 1;
+                return;
+            }
+            Err(TickRejection::Jump) => {
+                self.counters.wheel_rejected_jump += 1;
+                self.log_once(LOG_JUMP, "wheel counter jumped (reset or wrap): interval rejected");
+                return;
+            }
+        };
+        self.detector.set_wheels_still(speed.still);
+        if let Phase::Aligning { acc, .. } = &self.phase
+            && !speed.still
+        {
+            // The vehicle moved before the static period was over: align with what we have.
+            if acc.duration_s() >= 0.25 * self.cfg.alignment.static_duration_s.max(1.0) {
+                self.log_once(LOG_MOVED, "vehicle moved before the static period ended: aligning on the shorter period");
+                self.finish_alignment();
+            } else {
+                self.log_once(LOG_MOVED, "vehicle moving during alignment: restarting the static period");
+                self.phase = Phase::Aligning { acc: StaticAccumulator::default(), buffer: Vec::new(), gnss: Vec::new() };
+            }
+        }
+        if !self.cfg.enable.wheels {
+            return;
+        }
+        let Phase::Navigating(f) = &mut self.phase else { return };
+        let Some(imu) = self.last_imu else { return };
+        let x = f.x;
+        let omega_body = f.rate_relative_to_g(&imu.gyro);
+        let mech = f.mechanization();
+        let a_g = x.nav.r * (imu.accel - x.b_a) + mech.gravity(&x.nav.p) - 2.0 * mech.omega_ie().cross(&x.nav.v);
+        let r_io = self.t_i_o.rotation.to_rotation_matrix().into_inner();
+        let accel_forward = (r_io.transpose() * x.nav.r.transpose() * a_g).x;
+        let mut model = WheelVelocity {
+            speed,
+            omega_body,
+            accel_forward,
+            omega_ie: mech.omega_ie(),
+            t_i_o: self.t_i_o,
+            nonholonomic_sigma: self.cfg.enable.nonholonomic.then_some(self.cfg.wheel.nonholonomic_sigma_mps),
+        };
+        match f.update(&mut model, self.cfg.filter.max_iteration, Some(self.cfg.wheel.gate_chi2)) {
+            UpdateOutcome::Accepted { .. } => self.counters.wheel_updates += 1,
+            UpdateOutcome::Rejected { chi2 } => {
+                self.counters.wheel_rejected_gate += 1;
+                self.log_once(LOG_SLIP, &format!("wheel speed rejected by the χ² gate ({chi2:.1}): slip?"));
+            }
+            UpdateOutcome::Failed => self.counters.wheel_failed += 1,
+        }
+    }
+
+    fn on_gnss(&mut self, g: &GnssFix) {
+        let usable = g.status >= self.cfg.gnss.min_status
+            && g.latitude_deg.is_finite()
+            && g.longitude_deg.is_finite()
+            && g.altitude_m.is_finite();
+        if !usable || !self.cfg.enable.gnss {
+            self.counters.gnss_fixes_ignored += 1;
+            return;
+        }
+        let p_ant = self.frame.to_enu(&Geodetic::from_degrees(g.latitude_deg, g.longitude_deg, g.altitude_m));
+        let lever = Vector3::from_column_slice(&self.cfg.gnss.lever_arm_m);
+        let r = self.provisional_pose().rotation.to_rotation_matrix().into_inner();
+        if let Phase::Aligning { gnss, .. } = &mut self.phase {
+            gnss.push(p_ant - r * lever);
+            self.counters.gnss_fixes_used += 1;
+        } else {
+            // Position aiding from GNSS belongs to the backend (GNSS factors).
+            self.counters.gnss_fixes_ignored += 1;
+        }
+    }
+}
+
+fn pose_of(p: &Vector3<f64>, r: &Matrix3<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(Translation3::from(*p), UnitQuaternion::from_matrix(r))
+}
