@@ -10,7 +10,8 @@ use super::locate::locate;
 use super::motion::Motion;
 use super::route::Route;
 use super::speed::{Constraint, Limits, SpeedProfile};
-use super::world::spec::NetworkSpec;
+use super::world::World;
+use super::world::spec::{NetworkSpec, SpecError};
 use crate::earth::Geodetic;
 use crate::sensors::TimeNs;
 use anyhow::{Context, Result};
@@ -539,6 +540,81 @@ impl Scenario {
         scenario.validate().map_err(|e| scenario.locate_error(&e))?;
         scenario.motion().map_err(|e| scenario.locate_error(&e))?;
         Ok(scenario)
+    }
+
+    /// Builds the ray-castable world and checks that the route stays in free space: O and I
+    /// sampled every 0.25 m of the route (and every waypoint on the floor).
+    pub fn build_world(&self, motion: &Motion) -> Result<World> {
+        let world = World::build(&self.spec.network, self.spec.seed).map_err(|e| match e
+            .downcast_ref::<SpecError>()
+        {
+            Some(se) => self.locate_error(&FieldError::new(se.field.clone(), se.message.clone())),
+            None => e.context(format!("scenario {}: network", self.source_name)),
+        })?;
+        self.check_route(motion, &world)
+            .map_err(|e| self.locate_error(&e))?;
+        Ok(world)
+    }
+
+    fn check_route(&self, motion: &Motion, world: &World) -> Result<(), FieldError> {
+        let waypoints = &self.spec.route.waypoints;
+        for (i, w) in waypoints.iter().enumerate() {
+            let field = format!("route.waypoints[{i}]");
+            match world.floor_height(&Vector3::new(w[0], w[1], w[2] + 1.0)) {
+                None => {
+                    return Err(FieldError::new(
+                        field,
+                        format!(
+                            "[{}, {}] is not above any roadway floor or surface",
+                            w[0], w[1]
+                        ),
+                    ));
+                }
+                Some(z) if (z - w[2]).abs() > 0.05 => {
+                    return Err(FieldError::new(
+                        field,
+                        format!(
+                            "u = {} m but the floor there is at {z:.3} m (waypoints are floor points)",
+                            w[2]
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+        let route = motion.route();
+        let stations = route.stations();
+        let n = (route.length() / 0.25).ceil() as usize;
+        for k in 0..=n {
+            let sigma = route.length() * k as f64 / n.max(1) as f64;
+            let o = route.eval(sigma).p;
+            if !world.is_free(&o) {
+                let seg = stations.partition_point(|&s| s < sigma).saturating_sub(1);
+                return Err(FieldError::new(
+                    format!("route.waypoints[{}]", seg + 1),
+                    format!(
+                        "the route from waypoint {seg} leaves the roadway at [{:.2}, {:.2}, {:.2}] ({sigma:.1} m along it): the axle centre is not in free space",
+                        o.x, o.y, o.z
+                    ),
+                ));
+            }
+        }
+        // The body frame I (the M-SINS) must be in free space too: a wrong T_I_O puts it in rock.
+        let steps = (motion.duration_s() / 0.1).ceil() as usize;
+        for k in 0..=steps {
+            let t = motion.duration_s() * k as f64 / steps.max(1) as f64;
+            let p = motion.state_at(t).p;
+            if !world.is_free(&p) {
+                return Err(FieldError::new(
+                    "sensors.wheels.t_i_o",
+                    format!(
+                        "at t = {t:.1} s the body frame I is at [{:.2}, {:.2}, {:.2}], outside the roadway (check T_I_O)",
+                        p.x, p.y, p.z
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Turns a field error into a message with the file, line and field.

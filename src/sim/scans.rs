@@ -1,0 +1,117 @@
+//! Which LiDAR scans to cast in a generation window, with the faults applied (dropouts, decoy
+//! visibility), each scan on its own RNG stream so the parallel casting is deterministic.
+//! The ray casting itself is the world engineer's `lidar` module.
+
+use super::imu::streams;
+use super::motion::Motion;
+use super::output::Counts;
+use super::scenario::Scenario;
+use super::world::World;
+use crate::sensors::{Measurement, TimeNs};
+use anyhow::Result;
+
+/// One scan to cast: sensor index, scan index, start time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ScanJob {
+    pub sensor: usize,
+    pub index: i64,
+    pub t0: TimeNs,
+    pub decoys_visible: bool,
+}
+
+impl ScanJob {
+    /// The scan's RNG stream id.
+    pub fn stream(&self) -> u64 {
+        streams::LIDAR_STREAM_BASE + ((self.sensor as u64) << 32) + self.index as u64
+    }
+}
+
+pub struct LidarSynth<'w> {
+    world: &'w World,
+    scenario: Scenario,
+    periods: Vec<TimeNs>,
+    start: TimeNs,
+    end: TimeNs,
+}
+
+impl<'w> LidarSynth<'w> {
+    pub fn new(scenario: &Scenario, world: &'w World, motion: &Motion) -> Result<Self> {
+        let periods = scenario
+            .spec
+            .sensors
+            .lidars
+            .iter()
+            .map(|l| l.period_ns())
+            .collect();
+        Ok(Self {
+            world,
+            scenario: scenario.clone(),
+            periods,
+            start: motion.start_ns(),
+            end: motion.end_ns(),
+        })
+    }
+
+    /// The scans of every sensor whose sweep ends (= is received) in [w0, w1), minus those a
+    /// dropout fault removes (counted).
+    pub fn jobs(&self, w0: TimeNs, w1: TimeNs, counts: &mut Counts) -> Vec<ScanJob> {
+        let faults = &self.scenario.spec.faults;
+        let mut jobs = Vec::new();
+        for (sensor, &period) in self.periods.iter().enumerate() {
+            let name = &self.scenario.spec.sensors.lidars[sensor].name;
+            // Sweep k covers [start + k·period, start + (k+1)·period).
+            let first = ((w0 - self.start - period) as f64 / period as f64)
+                .ceil()
+                .max(0.0) as i64;
+            let mut k = first;
+            loop {
+                let t0 = self.start + k * period;
+                let t_end = t0 + period;
+                if t_end >= w1 || t_end > self.end {
+                    break;
+                }
+                if t_end >= w0 {
+                    let rel = (t0 - self.start) as f64 * 1e-9;
+                    let dropped = faults.lidar_dropout.iter().any(|d| {
+                        d.lidar.as_ref().is_none_or(|n| n == name)
+                            && rel >= d.start_s
+                            && rel < d.start_s + d.duration_s
+                    });
+                    if dropped {
+                        counts.lidar_scans_dropped += 1;
+                    } else {
+                        let decoys_visible = faults
+                            .decoy
+                            .iter()
+                            .any(|d| rel >= d.start_s && rel < d.start_s + d.duration_s);
+                        jobs.push(ScanJob {
+                            sensor,
+                            index: k,
+                            t0,
+                            decoys_visible,
+                        });
+                    }
+                }
+                k += 1;
+            }
+        }
+        jobs
+    }
+
+    /// Casts the scans that end in [w0, w1) and appends them with their receive time.
+    pub fn scans_ending_in(
+        &mut self,
+        _motion: &Motion,
+        w0: TimeNs,
+        w1: TimeNs,
+        _out: &mut Vec<(TimeNs, Measurement)>,
+        counts: &mut Counts,
+    ) -> Result<()> {
+        let jobs = self.jobs(w0, w1, counts);
+        if jobs.is_empty() {
+            return Ok(());
+        }
+        let _ = self.world;
+        anyhow::bail!("the LiDAR ray caster (src/sim/lidar) is not built yet: run with --no-lidar")
+    }
+}
