@@ -1,3 +1,384 @@
 //! The simulated mine: roadway geometry, ray casting, free-space queries.
+//!
+//! `World::build` turns the scenario's `[network]` table ([`spec::NetworkSpec`]) into one
+//! triangle mesh (parry3d BVH) plus analytic spheres (targets, decoys). Free space is the union
+//! of roadway pieces, niches and the surface's open air; a ray that meets a rock surface lying
+//! inside another region's free space goes on through it, which is what makes junctions,
+//! crossings, niche openings and portals (see `space.rs`).
+//!
+//! The mesh is stored in f32 (parry3d's precision) relative to the network's centre, so over a
+//! few km the rounding stays below 0.2 mm.
 
+pub mod build;
+pub mod relief;
+pub mod section;
+pub mod space;
 pub mod spec;
+pub mod validate;
+
+use nalgebra::Vector3;
+use parry3d::math::Vector as PVec;
+use parry3d::query::Ray;
+use parry3d::shape::{CompositeShapeRef, TriMesh};
+
+use build::{NO_SPACE, RoadwayInfo, SurfaceKind, TriInfo};
+use relief::ReliefField;
+use section::Section;
+use space::{INSIDE_MARGIN, Space, SpaceGrid};
+use spec::{NetworkSpec, SpecError};
+
+/// RNG stream ids (ChaCha `set_stream`) of the world, distinct from the sensors' streams.
+pub const RNG_STREAM_RELIEF: u64 = 0x5749_0001;
+
+/// After passing through a surface that is not one (a junction's wall), the ray restarts this
+/// far beyond it.
+const PASS_THROUGH_STEP: f64 = 2e-3;
+/// At most this many pass-throughs per ray (a crossing of several roadways needs a few).
+const MAX_PASS_THROUGH: usize = 32;
+
+/// A spherical target in G.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Target {
+    pub id: u32,
+    pub centre: Vector3<f64>,
+    pub radius: f64,
+    pub reflectivity: f64,
+}
+
+/// What a ray hit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HitObject {
+    /// Roadway or niche rock (walls, roof, floor, dead-end faces).
+    Rock,
+    /// The surface area's ground.
+    Ground,
+    /// Pipes, cables, roof bolts, boxes.
+    Clutter,
+    /// A building on the surface.
+    Building,
+    /// The target with this id.
+    Target(u32),
+    /// The decoy with this index in `network.decoys`.
+    Decoy(usize),
+}
+
+/// A ray's first real surface.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Distance from the ray origin, m.
+    pub range: f64,
+    /// Reflectivity of the surface, 0..1.
+    pub reflectivity: f64,
+    /// |cos| of the angle between the ray and the surface normal.
+    pub cos_incidence: f64,
+    /// True for retro-reflective surfaces (targets, decoys) whose return does not dim with
+    /// the angle of incidence.
+    pub retro: bool,
+    pub object: HitObject,
+}
+
+/// A sphere the ray caster tests analytically.
+#[derive(Clone, Copy, Debug)]
+struct Sphere {
+    centre: Vector3<f64>,
+    radius: f64,
+    reflectivity: f64,
+    object: HitObject,
+}
+
+/// The built, ray-castable world. Immutable, `Sync`: scans cast from many threads.
+pub struct World {
+    /// World position of the mesh's coordinate origin.
+    origin: Vector3<f64>,
+    mesh: TriMesh,
+    infos: Vec<TriInfo>,
+    sections: Vec<Section>,
+    spaces: Vec<Space>,
+    grid: SpaceGrid,
+    relief: ReliefField,
+    roadways: Vec<RoadwayInfo>,
+    targets: Vec<Target>,
+    spheres: Vec<Sphere>,
+}
+
+impl World {
+    /// Validates the spec and builds the geometry. The seed draws the wall relief. Errors are
+    /// [`SpecError`]s (downcast to get the field path) with the offending key named.
+    pub fn build(spec: &NetworkSpec, seed: u64) -> anyhow::Result<World> {
+        spec.validate()?;
+        let relief = ReliefField::new(seed);
+        let built = build::build(spec, &relief)?;
+        if built.triangles.is_empty() {
+            anyhow::bail!("network: the geometry has no surfaces");
+        }
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        for v in &built.vertices {
+            lo = lo.inf(v);
+            hi = hi.sup(v);
+        }
+        let origin = ((lo + hi) * 0.5).map(|c| c.round());
+        let vertices: Vec<PVec> = built
+            .vertices
+            .iter()
+            .map(|v| {
+                let r = v - origin;
+                PVec::new(r.x as f32, r.y as f32, r.z as f32)
+            })
+            .collect();
+        let mesh = TriMesh::new(vertices, built.triangles)
+            .map_err(|e| anyhow::anyhow!("network: cannot build the triangle mesh: {e:?}"))?;
+        let mut world = World {
+            origin,
+            mesh,
+            infos: built.infos,
+            sections: built.sections,
+            spaces: built.spaces,
+            grid: built.grid,
+            relief,
+            roadways: built.roadways,
+            targets: Vec::new(),
+            spheres: Vec::new(),
+        };
+        for (i, t) in spec.targets.iter().enumerate() {
+            let centre = Vector3::from(t.centre);
+            world.check_clear(&centre, t.radius_m, &format!("network.targets[{i}].centre"))?;
+            world.targets.push(Target {
+                id: t.id,
+                centre,
+                radius: t.radius_m,
+                reflectivity: t.reflectivity,
+            });
+            world.spheres.push(Sphere {
+                centre,
+                radius: t.radius_m,
+                reflectivity: t.reflectivity,
+                object: HitObject::Target(t.id),
+            });
+        }
+        for (i, d) in spec.decoys.iter().enumerate() {
+            let centre = Vector3::from(d.centre);
+            world.check_clear(&centre, d.radius_m, &format!("network.decoys[{i}].centre"))?;
+            world.spheres.push(Sphere {
+                centre,
+                radius: d.radius_m,
+                reflectivity: d.reflectivity,
+                object: HitObject::Decoy(i),
+            });
+        }
+        Ok(world)
+    }
+
+    /// A sphere must sit in free space, clear of every wall by its radius plus the relief.
+    fn check_clear(&self, c: &Vector3<f64>, radius: f64, field: &str) -> Result<(), SpecError> {
+        let best = self
+            .grid
+            .candidates(c)
+            .map(|i| {
+                let amp = match &self.spaces[i] {
+                    Space::Piece(p) => p.relief_amplitude,
+                    Space::Air(_) => 0.0,
+                };
+                self.spaces[i].depth(c, &self.sections, &self.relief) - amp
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        if best >= radius {
+            Ok(())
+        } else if best > 0.0 || self.is_free(c) {
+            Err(SpecError::new(
+                field,
+                format!(
+                    "[{:.3}, {:.3}, {:.3}] is only {best:.3} m from a wall (after relief): a \
+                     sphere of radius {radius} m would be buried in it",
+                    c.x, c.y, c.z
+                ),
+            ))
+        } else {
+            Err(SpecError::new(
+                field,
+                format!(
+                    "[{:.3}, {:.3}, {:.3}] is not inside any roadway, niche or the surface area",
+                    c.x, c.y, c.z
+                ),
+            ))
+        }
+    }
+
+    /// The targets, in the order of `network.targets`.
+    pub fn targets(&self) -> &[Target] {
+        &self.targets
+    }
+
+    /// Number of triangles in the mesh.
+    pub fn triangle_count(&self) -> usize {
+        self.infos.len()
+    }
+
+    /// True if p is in free space: inside a roadway, niche or the surface's air (relief
+    /// included), and not inside a target or decoy sphere. (Clutter is not checked.)
+    pub fn is_free(&self, p: &Vector3<f64>) -> bool {
+        self.grid
+            .candidates(p)
+            .any(|i| self.spaces[i].depth(p, &self.sections, &self.relief) > 0.0)
+            && !self
+                .spheres
+                .iter()
+                .any(|s| (p - s.centre).norm_squared() < s.radius * s.radius)
+    }
+
+    /// Height of the floor (or the surface's ground) under the point `p`: the highest floor at
+    /// or below `p.z` among the regions whose footprint holds (p.x, p.y). None if there is none
+    /// (outside every region, or below every floor). Give p a little above the floor you mean
+    /// (e.g. a route waypoint's height plus 1 m): in a portal the ground and the ramp's floor
+    /// share a footprint.
+    pub fn floor_height(&self, p: &Vector3<f64>) -> Option<f64> {
+        let mut best: Option<f64> = None;
+        for space in &self.spaces {
+            let z = match space {
+                Space::Piece(piece) => {
+                    let c = piece.coords(p);
+                    let s = &self.sections[piece.section];
+                    if c.end_depth < 0.0 || c.y.abs() > s.half_width {
+                        continue;
+                    }
+                    piece.v0.z + c.u * piece.dz
+                }
+                Space::Air(air) => {
+                    if air.depth(&Vector3::new(p.x, p.y, air.ground + 1.0)) < 0.0 {
+                        continue;
+                    }
+                    air.ground
+                }
+            };
+            if z <= p.z {
+                best = Some(best.map_or(z, |b: f64| b.max(z)));
+            }
+        }
+        best
+    }
+
+    /// Floor-centre point of roadway `name` at horizontal chainage `chainage_m` from its first
+    /// point, and the roadway's horizontal unit direction there.
+    pub fn roadway_point(
+        &self,
+        name: &str,
+        chainage_m: f64,
+    ) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let info = self.roadways.iter().find(|r| r.name == name)?;
+        let (pi, u) = build::locate(info, chainage_m)?;
+        let Space::Piece(piece) = &self.spaces[pi] else {
+            return None;
+        };
+        Some((
+            piece.point(u, 0.0, 0.0),
+            Vector3::new(piece.d[0], piece.d[1], 0.0),
+        ))
+    }
+
+    /// Horizontal length of roadway `name`, m.
+    pub fn roadway_length(&self, name: &str) -> Option<f64> {
+        let info = self.roadways.iter().find(|r| r.name == name)?;
+        info.chainage.last().copied()
+    }
+
+    /// First real surface along the ray `origin + t·dir` (dir a unit vector), t ≤ max_range.
+    /// Decoys are included.
+    pub fn cast(&self, origin: &Vector3<f64>, dir: &Vector3<f64>, max_range: f64) -> Option<Hit> {
+        self.cast_with(origin, dir, max_range, true)
+    }
+
+    /// As [`World::cast`]; `decoys` says whether the decoy spheres are present.
+    pub fn cast_with(
+        &self,
+        origin: &Vector3<f64>,
+        dir: &Vector3<f64>,
+        max_range: f64,
+        decoys: bool,
+    ) -> Option<Hit> {
+        let mut limit = max_range;
+        let mut sphere_hit: Option<Hit> = None;
+        for s in &self.spheres {
+            if !decoys && matches!(s.object, HitObject::Decoy(_)) {
+                continue;
+            }
+            if let Some(t) = ray_sphere(origin, dir, &s.centre, s.radius)
+                && t < limit
+            {
+                limit = t;
+                let n = (origin + dir * t - s.centre) / s.radius;
+                sphere_hit = Some(Hit {
+                    range: t,
+                    reflectivity: s.reflectivity,
+                    cos_incidence: n.dot(dir).abs(),
+                    retro: true,
+                    object: s.object,
+                });
+            }
+        }
+        let local = origin - self.origin;
+        let d = PVec::new(dir.x as f32, dir.y as f32, dir.z as f32);
+        let mut t0 = 0.0;
+        for _ in 0..MAX_PASS_THROUGH {
+            let o = local + dir * t0;
+            let ray = Ray::new(PVec::new(o.x as f32, o.y as f32, o.z as f32), d);
+            let Some((tri, toi)) =
+                CompositeShapeRef(&self.mesh).cast_local_ray(&ray, (limit - t0) as f32, true)
+            else {
+                return sphere_hit;
+            };
+            let t = t0 + toi as f64;
+            let info = &self.infos[tri as usize];
+            if info.space != NO_SPACE {
+                let p = origin + dir * t;
+                let own = info.space as usize;
+                let inside_other = self.grid.candidates(&p).any(|i| {
+                    i != own
+                        && self.spaces[i].depth(&p, &self.sections, &self.relief) > INSIDE_MARGIN
+                });
+                if inside_other {
+                    t0 = t + PASS_THROUGH_STEP;
+                    if t0 >= limit {
+                        return sphere_hit;
+                    }
+                    continue;
+                }
+            }
+            let n = info.normal;
+            let cos = (n[0] as f64 * dir.x + n[1] as f64 * dir.y + n[2] as f64 * dir.z).abs();
+            return Some(Hit {
+                range: t,
+                reflectivity: info.reflectivity as f64,
+                cos_incidence: cos,
+                retro: false,
+                object: match info.kind {
+                    SurfaceKind::Rock => HitObject::Rock,
+                    SurfaceKind::Ground => HitObject::Ground,
+                    SurfaceKind::Clutter => HitObject::Clutter,
+                    SurfaceKind::Building => HitObject::Building,
+                },
+            });
+        }
+        sphere_hit
+    }
+}
+
+/// Smallest t > 0 with |o + t·d − c| = r (d unit); None if the ray misses or starts inside.
+#[inline]
+fn ray_sphere(o: &Vector3<f64>, d: &Vector3<f64>, c: &Vector3<f64>, r: f64) -> Option<f64> {
+    let oc = o - c;
+    let b = oc.dot(d);
+    let cc = oc.norm_squared() - r * r;
+    if cc <= 0.0 {
+        return None;
+    }
+    if b > 0.0 {
+        return None;
+    }
+    let disc = b * b - cc;
+    if disc < 0.0 {
+        return None;
+    }
+    Some(-b - disc.sqrt())
+}
