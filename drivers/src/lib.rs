@@ -3,6 +3,7 @@
 //! replay source for recorded bytes, behind one trait per sensor kind.
 
 pub mod clock;
+pub mod gnss;
 pub mod health;
 pub mod kvh;
 pub mod ouster;
