@@ -9,3 +9,4 @@ pub mod kvh;
 pub mod ouster;
 pub mod serial;
 pub mod source;
+pub mod uwb;

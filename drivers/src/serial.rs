@@ -183,6 +183,107 @@ pub trait StreamDecoder {
     fn health(&self) -> &Arc<Health>;
 }
 
+/// Splits a byte stream into `$…` lines (NMEA 0183 and the tag line protocol).
+///
+/// A line starts at `$` and ends at LF (a CR before it is dropped). Bytes outside a line are
+/// skipped and counted as one resync per run; a `$` inside a line cuts the old one short (bad
+/// frame); a line longer than `max_len` is dropped (bad frame). Allocation-free after `new`.
+pub struct LineFramer {
+    line: Vec<u8>,
+    max_len: usize,
+    in_line: bool,
+    skipping: bool,
+}
+
+impl LineFramer {
+    pub fn new(max_len: usize) -> Self {
+        Self {
+            line: Vec::with_capacity(max_len),
+            max_len,
+            in_line: false,
+            skipping: false,
+        }
+    }
+
+    /// Feeds bytes; calls `on_line` with each complete line (from `$`, without CR LF).
+    pub fn feed(
+        &mut self,
+        bytes: &[u8],
+        tally: &mut crate::health::HealthSnapshot,
+        mut on_line: impl FnMut(&[u8], &mut crate::health::HealthSnapshot),
+    ) {
+        for &b in bytes {
+            if b == b'$' {
+                if self.in_line {
+                    tally.bad_frame += 1;
+                }
+                self.line.clear();
+                self.line.push(b);
+                self.in_line = true;
+                self.skipping = false;
+            } else if !self.in_line {
+                if !self.skipping && b != b'\n' && b != b'\r' {
+                    self.skipping = true;
+                    tally.resyncs += 1;
+                }
+            } else if b == b'\n' {
+                self.in_line = false;
+                let end = if self.line.last() == Some(&b'\r') {
+                    self.line.len() - 1
+                } else {
+                    self.line.len()
+                };
+                on_line(&self.line[..end], tally);
+            } else if self.line.len() >= self.max_len {
+                self.in_line = false;
+                tally.bad_frame += 1;
+            } else {
+                self.line.push(b);
+            }
+        }
+    }
+
+    /// The stream ended: a line without its LF is handed on if it is there.
+    pub fn finish(
+        &mut self,
+        tally: &mut crate::health::HealthSnapshot,
+        mut on_line: impl FnMut(&[u8], &mut crate::health::HealthSnapshot),
+    ) {
+        if self.in_line {
+            self.in_line = false;
+            on_line(&self.line, tally);
+        }
+    }
+}
+
+/// The checksum of NMEA 0183 (and of the tag line protocol): XOR of the bytes between `$`
+/// and `*`.
+pub fn nmea_checksum(body: &[u8]) -> u8 {
+    body.iter().fold(0u8, |a, &b| a ^ b)
+}
+
+/// A pseudo-terminal pair: a real tty whose slave end a driver opens like a device, and whose
+/// master end a simulator (or a test) writes the device's bytes into.
+pub struct PtyPair {
+    pub master: std::fs::File,
+    /// Held open so the slave side stays valid while nobody else has it open.
+    _slave: std::os::fd::OwnedFd,
+    pub slave_path: std::path::PathBuf,
+}
+
+impl PtyPair {
+    pub fn open() -> Result<Self> {
+        use std::os::fd::AsFd;
+        let pty = nix::pty::openpty(None, None).context("openpty")?;
+        let slave_path = nix::unistd::ttyname(pty.slave.as_fd()).context("ttyname of pty slave")?;
+        Ok(Self {
+            master: std::fs::File::from(pty.master),
+            _slave: pty.slave,
+            slave_path,
+        })
+    }
+}
+
 /// A [`Source`] made of a byte stream and a decoder.
 pub struct StreamSource<D: StreamDecoder, B> {
     decoder: D,

@@ -28,6 +28,9 @@ const GPS_ROLLOVER_S: i64 = 1024 * 7 * 86_400;
 /// 2017-01-01T00:00:00Z: the 18th leap second.
 const ROLLOVER_FLOOR_S: i64 = 1_483_228_800;
 
+/// The sentence types that change the fix.
+const FIX_SENTENCES: [&str; 6] = ["GGA", "RMC", "GLL", "GSA", "GST", "ZDA"];
+
 /// What one sentence was.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Sentence {
@@ -105,7 +108,8 @@ impl NmeaState {
         }
     }
 
-    /// Applies one sentence (with or without its line ending).
+    /// Applies one sentence (with or without its line ending). A checksum error is reported
+    /// before anything else, so a corrupted sentence never changes the fix.
     pub fn feed(&mut self, line: &str) -> Result<Sentence, SentenceError> {
         let line = line.trim_end_matches(['\r', '\n']);
         let parsed = match nmea::parse_str(line) {
@@ -114,6 +118,11 @@ impl NmeaState {
             Err(nmea::Error::Unsupported(_))
             | Err(nmea::Error::Unknown(_))
             | Err(nmea::Error::DisabledSentence) => return Ok(Sentence::Other),
+            // The checksum held, so the receiver meant it: a sentence we do not merge that the
+            // crate cannot parse (u-blox's GBS with empty fields is one) is not our error.
+            Err(_) if !FIX_SENTENCES.contains(&line.get(3..6).unwrap_or("")) => {
+                return Ok(Sentence::Other);
+            }
             Err(e) => return Err(SentenceError::Malformed(format!("{e:?}"))),
         };
         match parsed {

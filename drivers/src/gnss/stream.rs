@@ -15,7 +15,7 @@
 use super::epoch::{NmeaState, Sentence, SentenceError};
 use crate::clock::{ClockConfig, ClockMap};
 use crate::health::{Health, HealthSnapshot};
-use crate::serial::{Chunk, StreamDecoder};
+use crate::serial::{Chunk, LineFramer, StreamDecoder};
 use crate::source::{GnssFix, Stamped};
 use anyhow::Result;
 use serde::Deserialize;
@@ -38,9 +38,7 @@ pub struct NmeaDecoder {
     epoch_end: Option<[u8; 3]>,
     clock: ClockMap,
     health: Arc<Health>,
-    line: Vec<u8>,
-    in_line: bool,
-    skipping: bool,
+    framer: LineFramer,
     /// The current epoch had a fix sentence not yet handed on.
     dirty: bool,
     last_rx: Chunk,
@@ -64,9 +62,7 @@ impl NmeaDecoder {
             epoch_end,
             clock: ClockMap::new(cfg.clock)?,
             health: Arc::new(Health::new()),
-            line: Vec::with_capacity(MAX_LINE),
-            in_line: false,
-            skipping: false,
+            framer: LineFramer::new(MAX_LINE),
             dirty: false,
             last_rx: Chunk {
                 len: 0,
@@ -96,15 +92,32 @@ impl NmeaDecoder {
         self.dirty = false;
     }
 
-    fn sentence(&mut self, out: &mut VecDeque<Stamped<GnssFix>>, tally: &mut HealthSnapshot) {
-        let Ok(text) = std::str::from_utf8(&self.line) else {
+    fn close_if_epoch_end(
+        &mut self,
+        kind: Option<[u8; 3]>,
+        out: &mut VecDeque<Stamped<GnssFix>>,
+        tally: &mut HealthSnapshot,
+    ) {
+        if self.dirty && self.epoch_end.is_some() && kind == self.epoch_end {
+            let fix = self.state.fix();
+            self.emit(fix, out, tally);
+        }
+    }
+
+    fn sentence(
+        &mut self,
+        line: &[u8],
+        out: &mut VecDeque<Stamped<GnssFix>>,
+        tally: &mut HealthSnapshot,
+    ) {
+        let Ok(text) = std::str::from_utf8(line) else {
             tally.bad_frame += 1;
             return;
         };
         let before = self.state.fix();
         let tod_before = self.state.time_of_day();
         // The sentence type sits after the 2-letter talker: "$GPGGA" → "GGA".
-        let kind: Option<[u8; 3]> = self.line.get(3..6).map(|k| [k[0], k[1], k[2]]);
+        let kind: Option<[u8; 3]> = line.get(3..6).map(|k| [k[0], k[1], k[2]]);
         match self.state.feed(text) {
             Ok(Sentence::Fix) => {
                 tally.frames_good += 1;
@@ -113,12 +126,13 @@ impl NmeaDecoder {
                     self.emit(before, out, tally);
                 }
                 self.dirty = true;
-                if self.epoch_end.is_some() && kind == self.epoch_end {
-                    let fix = self.state.fix();
-                    self.emit(fix, out, tally);
-                }
+                self.close_if_epoch_end(kind, out, tally);
             }
-            Ok(Sentence::Other) => tally.frames_good += 1,
+            Ok(Sentence::Other) => {
+                tally.frames_good += 1;
+                // An epoch may end on a sentence that adds nothing to the fix (u-blox: GBS).
+                self.close_if_epoch_end(kind, out, tally);
+            }
             Err(SentenceError::Checksum) => tally.bad_crc += 1,
             Err(SentenceError::Malformed(_)) => tally.bad_frame += 1,
         }
@@ -131,45 +145,19 @@ impl StreamDecoder for NmeaDecoder {
     fn push(&mut self, bytes: &[u8], rx: Chunk, out: &mut VecDeque<Stamped<GnssFix>>) {
         self.last_rx = rx;
         let mut tally = HealthSnapshot::default();
-        for &b in bytes {
-            if b == b'$' {
-                if self.in_line {
-                    tally.bad_frame += 1; // a sentence cut short by the next one
-                }
-                self.line.clear();
-                self.line.push(b);
-                self.in_line = true;
-                self.skipping = false;
-                continue;
-            }
-            if !self.in_line {
-                if !self.skipping && b != b'\n' && b != b'\r' {
-                    self.skipping = true;
-                    tally.resyncs += 1;
-                }
-                continue;
-            }
-            if b == b'\n' {
-                self.in_line = false;
-                self.sentence(out, &mut tally);
-                continue;
-            }
-            if self.line.len() >= MAX_LINE {
-                self.in_line = false;
-                tally.bad_frame += 1;
-                continue;
-            }
-            self.line.push(b);
-        }
+        let mut framer = std::mem::replace(&mut self.framer, LineFramer::new(0));
+        framer.feed(bytes, &mut tally, |line, tally| {
+            self.sentence(line, out, tally)
+        });
+        self.framer = framer;
         self.health.add(&tally);
     }
 
     fn finish(&mut self, out: &mut VecDeque<Stamped<GnssFix>>) {
         let mut tally = HealthSnapshot::default();
-        if self.in_line {
-            self.in_line = false;
-            self.sentence(out, &mut tally);
-        }
+        let mut framer = std::mem::replace(&mut self.framer, LineFramer::new(0));
+        framer.finish(&mut tally, |line, tally| self.sentence(line, out, tally));
+        self.framer = framer;
         if self.dirty && self.epoch_end.is_none() {
             let fix = self.state.fix();
             self.emit(fix, out, &mut tally);

@@ -1,0 +1,12 @@
+//! UWB: the vehicle's receiver that hears the targets' tags.
+//!
+//! * `dwm1001.rs`: the Decawave DWM1001 module's UART TLV API (`dwm_loc_get`: the module's
+//!   own position and its ranges to anchors).
+//! * `tag_line.rs`: the line protocol carrying a target tag's broadcast (id, WGS-84 position,
+//!   RSSI), specified in `README.md`; the [`crate::source::BeaconSource`] of the estimator.
+
+pub mod dwm1001;
+pub mod tag_line;
+
+pub use dwm1001::{DwmDecoder, DwmLocation};
+pub use tag_line::TagLineDecoder;
