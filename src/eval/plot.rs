@@ -103,6 +103,8 @@ fn draw_top_view(ev: &Evaluation, area: &DrawingArea<SVGBackend<'_>, Shift>) -> 
         .map_err(plot_err)?;
     chart
         .configure_mesh()
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
         .x_desc("East [m]")
         .y_desc("North [m]")
         .draw()
@@ -151,6 +153,8 @@ fn draw_errors(ev: &Evaluation, area: &DrawingArea<SVGBackend<'_>, Shift>) -> Re
         .map_err(plot_err)?;
     chart
         .configure_mesh()
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
         .x_desc("distance travelled [m]")
         .y_desc("error [m]")
         .draw()
@@ -179,6 +183,8 @@ fn draw_errors(ev: &Evaluation, area: &DrawingArea<SVGBackend<'_>, Shift>) -> Re
         .map_err(plot_err)?;
     chart
         .configure_mesh()
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
         .x_desc("distance travelled [m]")
         .y_desc("yaw error [deg]")
         .draw()
