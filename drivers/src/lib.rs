@@ -2,6 +2,7 @@
 //! measurement; no I/O; never panics on any input), a thin I/O loop on the real interface, and a
 //! replay source for recorded bytes, behind one trait per sensor kind.
 
+pub mod can;
 pub mod clock;
 pub mod gnss;
 pub mod health;
