@@ -1,14 +1,16 @@
 //! Which LiDAR scans to cast in a generation window, with the faults applied (dropouts, decoy
 //! visibility), each scan on its own RNG stream so the parallel casting is deterministic.
-//! The ray casting itself is the world engineer's `lidar` module.
+//! The ray casting itself is `lidar::Lidar::scan` (parallel over columns inside a scan).
 
 use super::imu::streams;
+use super::lidar::{Lidar, ScanOptions};
 use super::motion::Motion;
 use super::output::Counts;
 use super::scenario::Scenario;
 use super::world::World;
 use crate::sensors::{Measurement, TimeNs};
 use anyhow::Result;
+use rayon::prelude::*;
 
 /// One scan to cast: sensor index, scan index, start time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -24,10 +26,20 @@ impl ScanJob {
     pub fn stream(&self) -> u64 {
         streams::LIDAR_STREAM_BASE + ((self.sensor as u64) << 32) + self.index as u64
     }
+
+    /// The seed of this scan's noise: the scenario seed mixed with the stream id (SplitMix64
+    /// finaliser), so scans of different sensors and indices never share a stream.
+    pub fn rng_seed(&self, seed: u64) -> u64 {
+        let mut z = seed ^ self.stream().wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
 }
 
 pub struct LidarSynth<'w> {
     world: &'w World,
+    lidars: Vec<Lidar>,
     scenario: Scenario,
     periods: Vec<TimeNs>,
     start: TimeNs,
@@ -36,15 +48,18 @@ pub struct LidarSynth<'w> {
 
 impl<'w> LidarSynth<'w> {
     pub fn new(scenario: &Scenario, world: &'w World, motion: &Motion) -> Result<Self> {
-        let periods = scenario
+        let lidars = scenario
             .spec
             .sensors
             .lidars
             .iter()
-            .map(|l| l.period_ns())
-            .collect();
+            .enumerate()
+            .map(|(i, l)| Lidar::new(l, &format!("sensors.lidars[{i}]")))
+            .collect::<Result<Vec<_>>>()?;
+        let periods = lidars.iter().map(|l| l.period_ns()).collect();
         Ok(Self {
             world,
+            lidars,
             scenario: scenario.clone(),
             periods,
             start: motion.start_ns(),
@@ -98,20 +113,42 @@ impl<'w> LidarSynth<'w> {
         jobs
     }
 
-    /// Casts the scans that end in [w0, w1) and appends them with their receive time.
+    /// Casts the scans that end in [w0, w1) and appends them with their receive time (the end
+    /// of the sweep).
     pub fn scans_ending_in(
         &mut self,
-        _motion: &Motion,
+        motion: &Motion,
         w0: TimeNs,
         w1: TimeNs,
-        _out: &mut Vec<(TimeNs, Measurement)>,
+        out: &mut Vec<(TimeNs, Measurement)>,
         counts: &mut Counts,
     ) -> Result<()> {
         let jobs = self.jobs(w0, w1, counts);
-        if jobs.is_empty() {
-            return Ok(());
+        let seed = self.scenario.spec.seed;
+        let pose_at = |t: TimeNs| motion.pose_at_ns(t);
+        let scans: Vec<(TimeNs, Measurement)> = jobs
+            .par_iter()
+            .map(|job| {
+                let lidar = &self.lidars[job.sensor];
+                let scan = lidar.scan(
+                    self.world,
+                    job.t0,
+                    &pose_at,
+                    job.rng_seed(seed),
+                    ScanOptions {
+                        decoys: job.decoys_visible,
+                    },
+                );
+                (job.t0 + lidar.period_ns(), Measurement::Lidar(scan))
+            })
+            .collect();
+        for (_, m) in &scans {
+            if let Measurement::Lidar(scan) = m {
+                counts.lidar_scans += 1;
+                counts.lidar_points += scan.points.len() as u64;
+            }
         }
-        let _ = self.world;
-        anyhow::bail!("the LiDAR ray caster (src/sim/lidar) is not built yet: run with --no-lidar")
+        out.extend(scans);
+        Ok(())
     }
 }
