@@ -4,6 +4,7 @@
 
 pub mod can;
 pub mod clock;
+pub mod decode;
 pub mod gnss;
 pub mod health;
 pub mod kvh;
