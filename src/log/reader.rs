@@ -26,6 +26,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use mcap::sans_io::indexed_reader::{
     IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder,
 };
+use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
 use memmap2::Mmap;
 
 use super::cdr::CdrError;
@@ -33,8 +34,9 @@ use super::pointcloud::{self, CloudRejections};
 use super::{msgs, schema, topic};
 use crate::sensors::{Measurement, TimeNs};
 
-/// Bigger chunks or records than this are treated as corruption rather than allocated.
-const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+/// Bigger chunks or records than this are treated as corruption rather than allocated. Our
+/// largest message, an OS1-128 sweep at 2048 columns, is 6.3 MB; chunks are ~1 MiB.
+const RECORD_LENGTH_LIMIT: usize = 256 << 20;
 /// Decode failures logged at warn level per topic; the rest at debug (all are counted).
 const WARNINGS_PER_TOPIC: u64 = 20;
 
@@ -113,10 +115,11 @@ impl LogReader {
 
     /// Measurements in file order.
     pub fn messages(&self) -> Result<Messages<'_>> {
-        let stream = mcap::read::RawMessageStream::new(&self.mmap)
-            .with_context(|| format!("cannot read sensor log {}", self.path.display()))?;
         Ok(Messages {
-            source: Source::Linear(stream),
+            source: Source::Linear {
+                reader: linear_reader(),
+                rest: &self.mmap,
+            },
             decoder: Decoder::default(),
             path: &self.path,
             seen: 0,
@@ -185,25 +188,52 @@ impl LogReader {
             return Ok(out);
         }
         let mut out = LogSummary::default();
-        let mut stream = mcap::read::RawMessageStream::new(&self.mmap)?;
-        while let Some(msg) = stream.next() {
-            let msg = msg.with_context(|| {
+        let mut reader = linear_reader();
+        let mut rest: &[u8] = &self.mmap;
+        while let Some(event) = next_linear(&mut reader, &mut rest) {
+            let msg = event.with_context(|| {
                 format!(
                     "{} is damaged after {} messages",
                     self.path.display(),
                     out.message_count
                 )
             })?;
-            let ch = stream.get_channel(msg.header.channel_id).ok_or_else(|| {
-                anyhow!("message on undeclared channel {}", msg.header.channel_id)
-            })?;
-            add_topic(&mut out, &ch, 1);
+            add_topic(&mut out, &msg.channel, 1);
             out.message_count += 1;
-            let t = i64::try_from(msg.header.log_time).ok();
+            let t = i64::try_from(msg.log_time).ok();
             out.start = out.start.min(t).or(t);
             out.end = out.end.max(t);
         }
         Ok(out)
+    }
+}
+
+/// The `mcap` crate's streaming reader with a limit on record and chunk sizes: without it a
+/// corrupt chunk header makes it allocate what the header claims (found by tests/log_fuzz.rs).
+fn linear_reader() -> MessageReader {
+    MessageReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(RECORD_LENGTH_LIMIT)
+            .with_validate_chunk_crcs(true),
+    )
+}
+
+/// Feeds `reader` from the mapped file until it yields the next message.
+fn next_linear(
+    reader: &mut MessageReader,
+    rest: &mut &[u8],
+) -> Option<mcap::McapResult<mcap::Message<'static>>> {
+    loop {
+        match reader.next_event()? {
+            Err(e) => return Some(Err(e)),
+            Ok(MessageReadEvent::Message(m)) => return Some(Ok(m)),
+            Ok(MessageReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                *rest = &rest[n..];
+            }
+        }
     }
 }
 
@@ -216,7 +246,11 @@ fn add_topic(out: &mut LogSummary, ch: &mcap::Channel, count: u64) {
 }
 
 enum Source<'a> {
-    Linear(mcap::read::RawMessageStream<'a>),
+    Linear {
+        reader: MessageReader,
+        /// The part of the mapped file not yet handed to `reader`.
+        rest: &'a [u8],
+    },
     Indexed {
         reader: IndexedReader,
         channels: HashMap<u16, Arc<mcap::Channel<'static>>>,
@@ -257,20 +291,16 @@ impl Iterator for Messages<'_> {
     fn next(&mut self) -> Option<Self::Item> {
         while !self.done {
             let step = match &mut self.source {
-                Source::Linear(stream) => match stream.next() {
+                Source::Linear { reader, rest } => match next_linear(reader, rest) {
                     None => None,
                     Some(Err(e)) => Some(Err(anyhow::Error::from(e))),
                     Some(Ok(msg)) => {
                         self.seen += 1;
-                        match stream.get_channel(msg.header.channel_id) {
-                            None => Some(Err(anyhow!(
-                                "message on undeclared channel {}",
-                                msg.header.channel_id
-                            ))),
-                            Some(ch) => {
-                                Some(Ok(self.decoder.decode(&ch, msg.header.log_time, &msg.data)))
-                            }
-                        }
+                        Some(Ok(self.decoder.decode(
+                            &msg.channel,
+                            msg.log_time,
+                            &msg.data,
+                        )))
                     }
                 },
                 Source::Indexed {
