@@ -8,6 +8,7 @@ pub mod decode;
 pub mod gnss;
 pub mod health;
 pub mod kvh;
+pub mod livox;
 pub mod ouster;
 pub mod serial;
 pub mod source;

@@ -9,17 +9,20 @@
 //! - [`pcap`], [`source`]: capture replay and the live UDP loop behind one [`LidarSource`] trait.
 
 pub mod assembler;
+pub mod decode;
 pub mod encode;
 pub mod frame;
 pub mod imu;
 pub mod metadata;
 pub mod packet;
 pub mod pcap;
+pub mod ply;
 pub mod profile;
 pub mod source;
 pub mod xyz;
 
 pub use assembler::{AssemblyStats, FrameAssembler};
+pub use decode::decode_pcap;
 pub use encode::{Footer, PacketEncoder};
 pub use frame::{LidarFrame, Point};
 pub use metadata::SensorInfo;

@@ -1,0 +1,20 @@
+//! Livox HAP (and other SDK2 LiDARs) over UDP.
+//!
+//! - [`packet`]: pure decoder of point-cloud (Cartesian high / low) and IMU packets, per-point
+//!   time from `time_interval`;
+//! - [`assembler`]: packets → time-window frames (lost packets from `udp_cnt`);
+//! - [`control`]: the SDK2 control frame (CRC-16 header, CRC-32 data) and the commands that
+//!   make a HAP stream (work mode normal, destinations, point type);
+//! - [`encode`]: point and IMU packets for the simulator and tests.
+//!
+//! The live and replay sources are the shared ones of `ouster::source` (`UdpLidarSource`,
+//! `PcapLidarSource`) with a [`LivoxAssembler`].
+
+pub mod assembler;
+pub mod control;
+pub mod decode;
+pub mod encode;
+pub mod packet;
+
+pub use assembler::{LivoxAssembler, LivoxFrame};
+pub use decode::decode_pcap;
