@@ -349,7 +349,7 @@ mod tests {
 
     #[test]
     fn replay_stamps_follow_the_line_rate() {
-        let data = vec![0u8; 100];
+        let data = [0u8; 100];
         let mut r = ReplayBytes::new(&data[..], 1_000, 115_200).expect("baud > 0");
         let mut buf = [0u8; 4096];
         let c1 = r.read_chunk(&mut buf).expect("read").expect("not at end");

@@ -82,7 +82,7 @@ impl Signal {
             ByteOrder::Little => start.wrapping_add(n - 1 - k),
             ByteOrder::Big => {
                 let here = pos;
-                pos = if pos % 8 == 0 {
+                pos = if pos.is_multiple_of(8) {
                     pos.wrapping_add(15)
                 } else {
                     pos - 1

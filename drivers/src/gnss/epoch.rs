@@ -177,12 +177,11 @@ impl NmeaState {
             }
             ParseResult::ZDA(z) => {
                 self.set_time(z.utc_time);
-                if let (Some(y), Some(m), Some(d)) = (z.year, z.month, z.day) {
-                    if let Some(date) =
+                if let (Some(y), Some(m), Some(d)) = (z.year, z.month, z.day)
+                    && let Some(date) =
                         NaiveDate::from_ymd_opt(i32::from(y), u32::from(m), u32::from(d))
-                    {
-                        self.date = Some(date);
-                    }
+                {
+                    self.date = Some(date);
                 }
             }
             ParseResult::GST(g) => {
@@ -258,7 +257,7 @@ mod tests {
         let mut s = NmeaState::new();
         let bad = "$GPGGA,030719.000,3747.0873,S,17518.8938,E,1,08,1.1,59.9,M,23.7,M,,0000*7E";
         assert_eq!(s.feed(bad), Err(SentenceError::Checksum));
-        assert!(matches!(s.feed("$GPGGA,zz*00"), Err(_)));
+        assert!(s.feed("$GPGGA,zz*00").is_err());
         assert_eq!(
             s.feed("$GNVTG,,T,,M,0.117,N,0.216,K,A*3F"),
             Ok(Sentence::Other)

@@ -36,7 +36,7 @@ pub enum Format {
 }
 
 impl Format {
-    pub fn len(self) -> usize {
+    pub fn message_len(self) -> usize {
         match self {
             Format::A => LEN_A,
             Format::B => LEN_B,
@@ -107,7 +107,7 @@ pub fn decode(b: &[u8]) -> Result<Frame, FrameError> {
     } else {
         FrameError::BadHeader
     })?;
-    let n = format.len();
+    let n = format.message_len();
     if b.len() < n {
         return Err(FrameError::TooShort {
             need: n,
@@ -137,7 +137,7 @@ pub fn decode(b: &[u8]) -> Result<Frame, FrameError> {
 /// Writes `f` into `out`, returns the message length. A format A frame ignores `timestamp_us`;
 /// a format B frame without one sends 0.
 pub fn encode(f: &Frame, out: &mut [u8; MAX_LEN]) -> usize {
-    let n = f.format.len();
+    let n = f.format.message_len();
     out[..4].copy_from_slice(&f.format.header());
     for (i, v) in f.rotation.iter().chain(f.linear.iter()).enumerate() {
         out[4 + 4 * i..8 + 4 * i].copy_from_slice(&v.to_bits().to_be_bytes());

@@ -137,12 +137,12 @@ impl StreamDecoder for KvhDecoder {
             let Some(format) = Format::from_header(avail) else {
                 break; // unreachable by find_header's contract; stop rather than spin
             };
-            if avail.len() < format.len() {
+            if avail.len() < format.message_len() {
                 break;
             }
             match frame::decode(avail) {
                 Ok(f) => {
-                    self.start += format.len();
+                    self.start += format.message_len();
                     self.searching = false;
                     if f.sequence > 127 || f.status & 0x88 != 0 || format != self.cfg.format {
                         // CRC-valid but impossible per the ICD, or not the configured format.
