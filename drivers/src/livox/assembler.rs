@@ -163,7 +163,7 @@ impl LivoxAssembler {
 
     fn finish(&mut self) {
         if let Some(f) = self.current.take() {
-            self.closed_before_ns = f.start_time_ns + f.period_ns;
+            self.closed_before_ns = f.start_time_ns.saturating_add(f.period_ns);
             self.ready.push_back(f);
         }
     }
