@@ -151,10 +151,7 @@ fn decode_pcap_writes_a_line_and_a_ply_per_frame() {
     assert_eq!(first["points"], 10_000);
     assert_eq!(first["sensor_time_ns"], 7_000_000_000u64);
     let ply = std::fs::read(dir.join("ply/livox_000002.ply")).unwrap();
-    assert!(
-        std::str::from_utf8(&ply[..200])
-            .unwrap_or("")
-            .contains("element vertex 10000")
-    );
+    let needle = b"element vertex 10000\n";
+    assert!(ply.windows(needle.len()).any(|w| w == needle));
     std::fs::remove_dir_all(&dir).ok();
 }
