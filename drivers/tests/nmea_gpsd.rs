@@ -11,6 +11,7 @@
 //! reverse. Tolerances come from what gpsd prints: lat/lon with 9 decimals (±5e-10°, we allow
 //! 1e-9°), alt with 3 decimals (±5e-4 m; the `nmea` crate parses altitude as f32, whose
 //! rounding at 1200 m is 6e-5 m, inside that). Time must match to the printed millisecond.
+//! gpsd's GST reports (ZED-F9P) are checked the same way: σ lat, lon, alt to its 3 decimals.
 
 use minenav_drivers::gnss::{GnssConfig, NmeaDecoder, NmeaState};
 use minenav_drivers::serial::{ReplayBytes, StreamSource};
@@ -99,6 +100,7 @@ fn compare(ours: &GnssFix, tpv: &Value) -> Vec<String> {
 #[test]
 fn every_gpsd_tpv_is_matched_at_its_report_point() {
     let mut total = 0;
+    let mut gsts = 0;
     for name in LOGS {
         let log = std::fs::read_to_string(data(name)).expect("receiver log readable");
         let chk = std::fs::read_to_string(data(&format!("{name}.chk"))).expect(".chk readable");
@@ -121,12 +123,28 @@ fn every_gpsd_tpv_is_matched_at_its_report_point() {
                 let diffs = compare(&state.fix(), &tpv);
                 assert!(diffs.is_empty(), "{name}, TPV #{tpvs}: {diffs:?}\n{line}");
                 tpvs += 1;
+            } else if line.starts_with('{') && line.contains("\"class\":\"GST\"") {
+                // gpsd's GST report: the 1-σ errors of the epoch (3 decimals printed).
+                let gst: Value = serde_json::from_str(line).expect("gpsd JSON");
+                let fix = state.fix();
+                for (key, ours) in [
+                    ("lat", fix.sigma_lat_m),
+                    ("lon", fix.sigma_lon_m),
+                    ("alt", fix.sigma_alt_m),
+                ] {
+                    let g = gst[key].as_f64().expect("gpsd GST field");
+                    let o = ours.unwrap_or_else(|| panic!("{name}: GST {key} missing"));
+                    assert!((g - o).abs() <= 5e-4, "{name}: GST {key} gpsd {g} ours {o}");
+                }
+                assert_eq!(gst["time"].as_str(), fix.utc_ns.map(iso_ms).as_deref());
+                gsts += 1;
             }
         }
         assert!(tpvs > 20, "{name}: {tpvs} TPVs");
         total += tpvs;
     }
     assert_eq!(total, 27 + 215 + 23 + 301 + 35);
+    assert_eq!(gsts, 29, "the ZED-F9P's GST reports");
 }
 
 /// The stream decoder's own epochs, from the raw log bytes: each epoch that gpsd also reported
