@@ -77,12 +77,13 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     );
     let mut estimator = Estimator::new(&cfg)?;
     let mut tum = TumWriter::create(args.output.join("trajectory.tum"))?;
-    let mut write_error: Option<anyhow::Error> = None;
+    let write_error: std::cell::RefCell<Option<anyhow::Error>> = std::cell::RefCell::new(None);
     let mut emit = |e: &PoseEstimate| {
-        if write_error.is_none()
+        let mut slot = write_error.borrow_mut();
+        if slot.is_none()
             && let Err(err) = tum.write(e.t, &e.pose)
         {
-            write_error = Some(err);
+            *slot = Some(err);
         }
     };
     let mut heap = BinaryHeap::new();
@@ -110,7 +111,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             last_released = p.t;
             estimator.handle(&p.m, &mut emit);
         }
-        if write_error.is_some() {
+        if write_error.borrow().is_some() {
             break;
         }
     }
@@ -118,7 +119,8 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         estimator.handle(&p.m, &mut emit);
     }
     bar.finish_and_clear();
-    if let Some(e) = write_error {
+    drop(emit);
+    if let Some(e) = write_error.into_inner() {
         return Err(e.context("cannot write the trajectory"));
     }
     let poses = tum.count();
