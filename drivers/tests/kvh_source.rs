@@ -2,6 +2,7 @@
 //! real pseudo-terminal (the kernel's tty layer, opened through `serialport` like a device) and
 //! on the same bytes replayed from a file.
 
+use minenav_drivers::clock::ClockConfig;
 use minenav_drivers::kvh::frame::MAX_LEN;
 use minenav_drivers::kvh::{Format, KvhConfig, KvhDecoder, KvhEncoder, RotationFormat};
 use minenav_drivers::serial::{LiveSerial, ReplayBytes, SerialConfig, StreamSource};
@@ -156,7 +157,13 @@ fn live_pty_source_passes_the_imu_check() {
         .expect("clock")
         .now_ns();
     let last = got.last().expect("items").t_ns;
-    assert!(last <= now && now - last < 5_000_000_000, "{last} vs {now}");
+    // The fitted line may put a sample up to the late gate (5 ms) after its own arrival
+    // (ClockMap stamps from the line within the gate), never more.
+    let gate = ClockConfig::default().late_gate_ns;
+    assert!(
+        last <= now + gate && now - last < 5_000_000_000,
+        "{last} vs {now}"
+    );
     let span = last - got[0].t_ns;
     assert!(
         (300_000_000..2_000_000_000).contains(&span),
