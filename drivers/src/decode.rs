@@ -10,7 +10,7 @@
 //! | `dwm1001` | raw bytes of `dwm_loc_get` responses | – |
 //! | `mntag` | raw bytes of `$MNTAG` tag lines | – |
 //! | `nmea` | raw bytes from a GNSS receiver | `[gnss]` (`epoch_end`) |
-//! | `ouster`, `livox` | pcap | `--metadata` (Ouster), `--points-dir` writes PLY per frame |
+//! | `ouster`, `livox` | pcap | `--metadata` (Ouster), `--points-dir` writes PLY per frame (`ouster/decode.rs`, `livox/decode.rs`) |
 //!
 //! Times (`t_ns`): a replay has no arrival times. KVH: 0 at the first sample, then the unit's
 //! own clock (µs counter, or sequence × period). NMEA: the fix's UTC (before the receiver has
@@ -236,10 +236,9 @@ pub fn decode(
                 })
             }
         },
-        // The LiDAR decoders are another engineer's (drivers/src/ouster, drivers/src/livox);
-        // they plug in here as `crate::ouster::decode_pcap(file, opts, out)` and
-        // `crate::livox::decode_pcap(file, opts, out)` once those exist.
-        "ouster" | "livox" => bail!("decode {kind}: not built yet"),
+        // One JSON object per assembled frame; `--points-dir` writes each frame as PLY.
+        "ouster" => crate::ouster::decode_pcap(file, opts, out),
+        "livox" => crate::livox::decode_pcap(file, opts, out),
         other => bail!(
             "unknown sensor kind {other:?}: expected one of kvh, ouster, livox, candump, dwm1001, mntag, nmea"
         ),

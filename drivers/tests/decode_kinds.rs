@@ -154,3 +154,26 @@ fn unknown_kind_and_missing_file_are_clear_errors() {
     .expect_err("missing file");
     assert!(format!("{e:#}").contains("missing.bin"), "{e:#}");
 }
+
+#[test]
+fn lidar_kinds_dispatch_to_their_decoders() {
+    // Ouster without --metadata: the Ouster decoder's own error, not "unknown kind".
+    let e = decode(
+        "ouster",
+        &shared("ouster/OS-1-32-G_v2.1.1_1024x10.pcap"),
+        &DecodeOptions::default(),
+        &mut Vec::new(),
+    )
+    .expect_err("needs metadata");
+    assert!(format!("{e:#}").contains("--metadata"), "{e:#}");
+    let opts = DecodeOptions {
+        metadata: Some(shared("ouster/OS-1-32-G_v2.1.1_1024x10.json")),
+        ..DecodeOptions::default()
+    };
+    let (frames, _) = run(
+        "ouster",
+        &shared("ouster/OS-1-32-G_v2.1.1_1024x10.pcap"),
+        &opts,
+    );
+    assert!(!frames.is_empty(), "one line per assembled frame");
+}
