@@ -13,7 +13,11 @@ fuzz_target!(|data: &[u8]| {
         extended: false,
         start_bit: u16::from_le_bytes([data[0], data[1]]) % 600,
         bit_length: data[2] % 70,
-        byte_order: if data[3] & 1 == 0 { ByteOrder::Little } else { ByteOrder::Big },
+        byte_order: if data[3] & 1 == 0 {
+            ByteOrder::Little
+        } else {
+            ByteOrder::Big
+        },
         signed: data[3] & 2 != 0,
         scale: 1.0,
         offset: 0.0,
@@ -21,8 +25,15 @@ fuzz_target!(|data: &[u8]| {
     if s.validate().is_err() {
         return;
     }
-    let wrap = u64::from(data[4]).max(2).min(if s.bit_length >= 64 { u64::MAX } else { 1 << s.bit_length });
-    let c = Counter { signal: s.clone(), wrap };
+    let wrap = u64::from(data[4]).max(2).min(if s.bit_length >= 64 {
+        u64::MAX
+    } else {
+        1 << s.bit_length
+    });
+    let c = Counter {
+        signal: s.clone(),
+        wrap,
+    };
     let mut w = WheelDecoder::new([c.clone(), c]);
     for frame in data[5..].chunks(64) {
         if let Some(raw) = s.raw(frame) {

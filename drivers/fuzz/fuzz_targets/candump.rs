@@ -1,8 +1,8 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
+use minenav_drivers::can::CandumpSource;
 use minenav_drivers::can::signal::{ByteOrder, Signal};
 use minenav_drivers::can::wheels::{Counter, WheelDecoder};
-use minenav_drivers::can::CandumpSource;
 use minenav_drivers::clock::{ClockConfig, ClockMap};
 use minenav_drivers::source::{Next, Source};
 
@@ -17,8 +17,13 @@ fuzz_target!(|data: &[u8]| {
         scale: 1.0,
         offset: 0.0,
     };
-    let c = Counter { signal: s, wrap: 65_536 };
-    let Ok(clock) = ClockMap::new(ClockConfig::default()) else { return };
+    let c = Counter {
+        signal: s,
+        wrap: 65_536,
+    };
+    let Ok(clock) = ClockMap::new(ClockConfig::default()) else {
+        return;
+    };
     let mut src = CandumpSource::from_reader(data, WheelDecoder::new([c.clone(), c]), clock);
     for _ in 0..10_000 {
         match src.next() {

@@ -12,7 +12,10 @@ fuzz_target!(|data: &[u8]| {
         let _ = s.fix();
     }
     for epoch_end in [None, Some("GGA".to_string())] {
-        if let Ok(mut d) = NmeaDecoder::new(GnssConfig { epoch_end, ..GnssConfig::default() }) {
+        if let Ok(mut d) = NmeaDecoder::new(GnssConfig {
+            epoch_end,
+            ..GnssConfig::default()
+        }) {
             common::feed_chunked(&mut d, data);
         }
     }
