@@ -215,6 +215,9 @@ fn clouds_that_lie_about_their_size_are_errors() {
             .to_string()
             .contains("`z`")
     );
+    // Rows without points but with a huge row_step: empty, not an out-of-bounds slice.
+    let msg = cloud(&fields, false, 12, 5, 0, 1_000_000, &[]);
+    assert!(read_point_cloud(&msg, "a").unwrap().0.points.is_empty());
     // x as INT32.
     let bad = [FieldSpec {
         name: "x",

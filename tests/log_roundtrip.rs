@@ -272,3 +272,27 @@ fn not_an_mcap_is_an_error() {
     std::fs::remove_file(path).unwrap();
     assert!(LogReader::open(&temp_path("does-not-exist")).is_err());
 }
+
+#[test]
+fn write_scan_equals_write_of_the_measurement() {
+    let s = scan("left", T0, 10);
+    let a = temp_path("scan-a");
+    let b = temp_path("scan-b");
+    let mut w = LogWriter::create(&a).unwrap();
+    w.write_scan(&s).unwrap();
+    w.finish().unwrap();
+    let mut w = LogWriter::create(&b).unwrap();
+    w.write(&Measurement::Lidar(s.clone())).unwrap();
+    w.finish().unwrap();
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    let read: Vec<_> = LogReader::open(&a)
+        .unwrap()
+        .messages()
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    assert_eq!(read[0].measurement, Measurement::Lidar(s));
+    assert_eq!(read[0].log_time, T0 + 9_000);
+    std::fs::remove_file(a).unwrap();
+    std::fs::remove_file(b).unwrap();
+}

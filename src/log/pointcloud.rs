@@ -225,6 +225,19 @@ const FLOATS: [(u8, Scalar); 2] = [
 ];
 
 impl Layout {
+    /// The layout `write_point_cloud` produces (any point_step ≥ 22).
+    fn is_ours(&self) -> bool {
+        let at = |f: Option<Field>, offset, kind| {
+            f.is_some_and(|f| f.offset == offset && f.kind == kind)
+        };
+        at(Some(self.x), 0, Scalar::F32)
+            && at(Some(self.y), 4, Scalar::F32)
+            && at(Some(self.z), 8, Scalar::F32)
+            && at(self.intensity, 12, Scalar::F32)
+            && at(self.time, 16, Scalar::U32)
+            && at(self.ring, 20, Scalar::U16)
+    }
+
     fn from_fields(fields: &[RawField], point_step: usize) -> Result<Self, CdrError> {
         let coord = |name: &str| {
             pick(fields, name, &FLOATS, "FLOAT32 or FLOAT64")?
@@ -366,15 +379,37 @@ pub fn read_point_cloud(
     let layout = Layout::from_fields(&fields, point_step)?;
     check_extent(height, width, point_step, row_step, data.len())?;
 
-    // Pass 1: per-point time offsets relative to the stamp, to find the earliest point.
-    let n = height * width;
-    let point_at = |i: usize| {
-        let base = (i / width) * row_step + (i % width) * point_step;
-        &data[base..base + point_step]
+    let rows = Rows {
+        data,
+        // An empty row has no bytes to check: keep the iterator from indexing rows at all.
+        height: if width == 0 { 0 } else { height },
+        width,
+        point_step,
+        row_step,
     };
+    let mut rejections = CloudRejections::default();
+    let mut points = Vec::with_capacity(height * width);
+
+    if !big_endian && layout.is_ours() {
+        for p in rows.iter() {
+            push_our_point(p, &mut points, &mut rejections);
+        }
+        return Ok((
+            LidarScan {
+                t: stamp,
+                sensor: sensor.to_owned(),
+                points,
+            },
+            rejections,
+        ));
+    }
+
+    // Float times are classified from the scan's first finite value, and may put points before
+    // the stamp: a first pass finds the earliest. UINT32 offsets are never negative.
     let float_time = match layout.time {
-        Some(f) if f.kind != Scalar::U32 => (0..n)
-            .map(|i| f.read(point_at(i), big_endian))
+        Some(f) if f.kind != Scalar::U32 => rows
+            .iter()
+            .map(|p| f.read(p, big_endian))
             .find(|v| v.is_finite())
             .map(FloatTime::classify),
         _ => None,
@@ -387,17 +422,15 @@ pub fn read_point_cloud(
         }
     };
     let mut earliest = 0i64;
-    for i in 0..n {
-        if let Some(o) = offset_of(point_at(i)) {
-            earliest = earliest.min(o);
+    if float_time.is_some() {
+        for p in rows.iter() {
+            if let Some(o) = offset_of(p) {
+                earliest = earliest.min(o);
+            }
         }
     }
 
-    // Pass 2: the points.
-    let mut rejections = CloudRejections::default();
-    let mut points = Vec::with_capacity(n);
-    for i in 0..n {
-        let p = point_at(i);
+    for p in rows.iter() {
         let x = layout.x.read(p, big_endian);
         let y = layout.y.read(p, big_endian);
         let z = layout.z.read(p, big_endian);
@@ -432,6 +465,48 @@ pub fn read_point_cloud(
         },
         rejections,
     ))
+}
+
+/// The point records of a cloud whose extent `check_extent` has accepted.
+struct Rows<'a> {
+    data: &'a [u8],
+    height: usize,
+    width: usize,
+    point_step: usize,
+    row_step: usize,
+}
+
+impl<'a> Rows<'a> {
+    fn iter(&self) -> impl Iterator<Item = &'a [u8]> + '_ {
+        let row_bytes = self.width * self.point_step;
+        (0..self.height).flat_map(move |r| {
+            let start = r * self.row_step;
+            self.data[start..start + row_bytes].chunks_exact(self.point_step.max(1))
+        })
+    }
+}
+
+/// Our own layout (the common case in replay): fixed offsets, no per-field dispatch.
+#[inline(always)]
+fn push_our_point(p: &[u8], points: &mut Vec<LidarPoint>, rejections: &mut CloudRejections) {
+    let f32_at = |o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
+    let (x, y, z) = (f32_at(0), f32_at(4), f32_at(8));
+    if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+        rejections.non_finite += 1;
+        return;
+    }
+    if x == 0.0 && y == 0.0 && z == 0.0 {
+        rejections.no_return += 1;
+        return;
+    }
+    points.push(LidarPoint {
+        x,
+        y,
+        z,
+        intensity: f32_at(12),
+        t_offset_ns: u32::from_le_bytes([p[16], p[17], p[18], p[19]]),
+        ring: u16::from_le_bytes([p[20], p[21]]),
+    });
 }
 
 /// The data must hold `height` rows of `row_step` bytes, each with `width` points.

@@ -16,7 +16,7 @@ use anyhow::{Context, Result, bail};
 use super::cdr::CdrWriter;
 use super::schema::{self, MsgDef};
 use super::{frame, msgs, pointcloud, topic};
-use crate::sensors::{Measurement, TimeNs};
+use crate::sensors::{LidarScan, Measurement, TimeNs};
 
 /// QoS that `ros2 bag play` re-offers: reliable, volatile, as rosbag2 records a default
 /// publisher. rosbag2's mcap plugin reads it from the channel metadata key below.
@@ -77,6 +77,14 @@ impl<W: Write + Seek> LogWriter<W> {
     /// Writes `m` with an explicit receive time (a recorder stamps what it saw).
     pub fn write_received(&mut self, m: &Measurement, log_time: TimeNs) -> Result<()> {
         self.write_impl(m, Some(log_time))
+    }
+
+    /// Like `write(&Measurement::Lidar(scan))`, without moving the scan, so a caller can reuse
+    /// its point buffer.
+    pub fn write_scan(&mut self, scan: &LidarScan) -> Result<()> {
+        let (topic, def, received) = encode_scan(&mut self.buf, scan)
+            .with_context(|| format!("cannot encode the LiDAR message at t = {} ns", scan.t))?;
+        self.emit(&topic, def, scan.t, received)
     }
 
     fn write_impl(&mut self, m: &Measurement, log_time: Option<TimeNs>) -> Result<()> {
@@ -170,21 +178,26 @@ fn encode(
             msgs::write_truth(w, s, frame::TRUTH)?;
             (topic::TRUTH.into(), &schema::POSE_STAMPED, t)
         }
-        Measurement::Lidar(scan) => {
-            if scan.sensor.is_empty() || scan.sensor.contains(['/', ' ']) {
-                bail!(
-                    "LiDAR name {:?} cannot form the topic /lidar/<name>/points",
-                    scan.sensor
-                );
-            }
-            let end = pointcloud::write_point_cloud(w, scan)?;
-            (
-                topic::lidar(&scan.sensor).into(),
-                &schema::POINT_CLOUD2,
-                end,
-            )
-        }
+        Measurement::Lidar(scan) => return encode_scan(buf, scan),
     })
+}
+
+fn encode_scan(
+    buf: &mut Vec<u8>,
+    scan: &LidarScan,
+) -> Result<(Cow<'static, str>, &'static MsgDef, TimeNs)> {
+    if scan.sensor.is_empty() || scan.sensor.contains(['/', ' ']) {
+        bail!(
+            "LiDAR name {:?} cannot form the topic /lidar/<name>/points",
+            scan.sensor
+        );
+    }
+    let end = pointcloud::write_point_cloud(&mut CdrWriter::new(buf), scan)?;
+    Ok((
+        topic::lidar(&scan.sensor).into(),
+        &schema::POINT_CLOUD2,
+        end,
+    ))
 }
 
 fn kind_name(m: &Measurement) -> &'static str {
