@@ -7,12 +7,18 @@
 //!
 //!   cargo bench -p minenav-drivers --bench ouster_decode
 //! Compare with the vendor SDK: `python3 drivers/benches/ouster_sdk_xyz.py time`.
+//!
+//! Two clocks: wall time (criterion's default) and this thread's CPU time
+//! (`CLOCK_THREAD_CPUTIME_ID`), the "per core" figure, which stays meaningful on a shared,
+//! loaded machine where wall time also counts the time other processes held the core.
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use minenav_drivers::ouster::pcap::UdpPcapReader;
 use minenav_drivers::ouster::{
     Footer, FrameAssembler, LidarProfile, PacketEncoder, SensorInfo, XyzLut,
 };
+use nix::time::{ClockId, clock_gettime};
 use std::hint::black_box;
 use std::path::PathBuf;
 
@@ -48,6 +54,78 @@ fn decode_frames(asm: &mut FrameAssembler, frames: &[Vec<Vec<u8>>], k: &mut usiz
     black_box(&f.xyz);
     asm.recycle(f);
     n
+}
+
+/// CPU time of the calling thread, ns.
+struct ThreadCpu(WallTime);
+
+fn thread_cpu_ns() -> u64 {
+    clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
+        .unwrap_or(0)
+}
+
+impl Measurement for ThreadCpu {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(start)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.0.formatter()
+    }
+}
+
+fn bench_cpu(c: &mut Criterion<ThreadCpu>) {
+    let info = SensorInfo::from_file(&data("OS-1-128_v2.3.0_1024x10.json")).expect("metadata");
+    let lb = frames_of_packets(&info);
+    let mut rng19_info = info.clone();
+    rng19_info.profile = LidarProfile::Rng19Rfl8Sig16Nir16;
+    let enc = PacketEncoder::new(&rng19_info, Footer::Placeholder);
+    let mut asm = FrameAssembler::new(&info, false);
+    let mut rng19 = Vec::new();
+    for f in &lb {
+        for p in f {
+            asm.push(p, 0);
+        }
+        let frame = asm.next_frame().expect("frame");
+        let mut packets = Vec::new();
+        enc.encode(&frame, &mut packets).expect("encodable");
+        rng19.push(packets);
+    }
+    let mut g = c.benchmark_group("ouster_os1_128_1024x10_thread_cpu");
+    g.throughput(Throughput::Elements(1));
+    for (name, info, frames) in [
+        ("lb_decode_xyz", &info, &lb),
+        ("rng19_decode_xyz", &rng19_info, &rng19),
+    ] {
+        let mut asm = FrameAssembler::new(info, true);
+        let mut k = 0;
+        g.bench_function(name, |b| b.iter(|| decode_frames(&mut asm, frames, &mut k)));
+    }
+    let lut = XyzLut::new(&info);
+    let mut asm = FrameAssembler::new(&info, false);
+    for p in &lb[0] {
+        asm.push(p, 0);
+    }
+    let frame = asm.next_frame().expect("frame");
+    let mut out = Vec::new();
+    g.bench_function("xyz_only", |b| {
+        b.iter(|| lut.project(black_box(&frame.range_mm), &mut out))
+    });
+    g.finish();
 }
 
 fn bench(c: &mut Criterion) {
@@ -100,4 +178,9 @@ fn bench(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+criterion_group! {
+    name = cpu;
+    config = Criterion::default().with_measurement(ThreadCpu(WallTime));
+    targets = bench_cpu
+}
+criterion_main!(benches, cpu);

@@ -82,19 +82,16 @@ def timing():
     n = 300
     for s in scans:
         lut(s)  # warm up
-    t = time.perf_counter()
-    for i in range(n):
-        lut(scans[i % len(scans)])
-    per = (time.perf_counter() - t) / n
-    print(f"ouster-sdk XYZLut(scan), OS-1-128 1024x128: {per * 1e3:.3f} ms/frame = "
-          f"{1 / per:.0f} frames/s (1 thread)")
     ranges = [s.field(ChanField.RANGE) for s in scans]
-    t = time.perf_counter()
-    for i in range(n):
-        lut(ranges[i % len(ranges)])
-    per = (time.perf_counter() - t) / n
-    print(f"ouster-sdk XYZLut(range image):               {per * 1e3:.3f} ms/frame = "
-          f"{1 / per:.0f} frames/s")
+    # Wall time and this process's CPU time (the per-core figure on a loaded machine; run with
+    # OMP_NUM_THREADS=1 so the SDK uses one thread).
+    for name, inputs in [("XYZLut(scan)", scans), ("XYZLut(range image)", ranges)]:
+        t, c = time.perf_counter(), time.process_time()
+        for i in range(n):
+            lut(inputs[i % len(inputs)])
+        wall, cpu = (time.perf_counter() - t) / n, (time.process_time() - c) / n
+        print(f"ouster-sdk {name:20s} OS-1-128 1024x128: wall {wall * 1e3:.3f} ms/frame "
+              f"({1 / wall:.0f}/s), CPU {cpu * 1e3:.3f} ms/frame ({1 / cpu:.0f}/s)")
     t = time.perf_counter()
     k = 0
     while k < 30:

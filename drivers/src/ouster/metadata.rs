@@ -102,7 +102,7 @@ impl SensorInfo {
         );
         let cpp = self.columns_per_packet;
         ensure!(
-            cpp >= 1 && w % cpp == 0,
+            cpp >= 1 && w.is_multiple_of(cpp),
             "columns_per_packet {cpp} must be ≥ 1 and divide columns_per_frame {w}"
         );
         for (name, n) in [

@@ -22,8 +22,9 @@ use std::f64::consts::PI;
 pub struct XyzLut {
     pub w: usize,
     pub h: usize,
-    dir: Vec<[f32; 3]>,
-    off: Vec<[f32; 3]>,
+    /// Structure of arrays (dx, dy, dz, ox, oy, oz): contiguous lanes for the multiply-add.
+    d: [Vec<f32>; 3],
+    o: [Vec<f32>; 3],
 }
 
 const RANGE_UNIT_M: f64 = 0.001;
@@ -42,8 +43,8 @@ impl XyzLut {
                 t[8] * p[0] + t[9] * p[1] + t[10] * p[2],
             ]
         };
-        let mut dir = Vec::with_capacity(w * h);
-        let mut off = Vec::with_capacity(w * h);
+        let mut dd: [Vec<f32>; 3] = std::array::from_fn(|_| Vec::with_capacity(w * h));
+        let mut oo: [Vec<f32>; 3] = std::array::from_fn(|_| Vec::with_capacity(w * h));
         for v in 0..w {
             let enc = 2.0 * PI - (v as f64) * (2.0 * PI / w as f64);
             for u in 0..h {
@@ -59,30 +60,39 @@ impl XyzLut {
                     enc.sin() * n_x - d[1] * n,
                     -d[2] * n + n_z,
                 ];
-                let (d, o) = (rot(d), rot(o));
+                let (dv, o) = (rot(d), rot(o));
                 let o = [o[0] + t[3], o[1] + t[7], o[2] + t[11]];
-                dir.push(d.map(|x| (x * RANGE_UNIT_M) as f32));
-                off.push(o.map(|x| (x * RANGE_UNIT_M) as f32));
+                for k in 0..3 {
+                    dd[k].push((dv[k] * RANGE_UNIT_M) as f32);
+                    oo[k].push((o[k] * RANGE_UNIT_M) as f32);
+                }
             }
         }
-        Self { w, h, dir, off }
+        Self { w, h, d: dd, o: oo }
     }
 
     /// XYZ (m) of one column's ranges (mm) into `out` (`h` long); zero range → origin.
     /// `col` must be `< w` (callers have checked the measurement id).
     #[inline]
     pub fn project_column(&self, col: usize, range_mm: &[u32], out: &mut [[f32; 3]]) {
-        let base = col * self.h;
-        let dir = &self.dir[base..base + self.h];
-        let off = &self.off[base..base + self.h];
-        for (((p, &r), d), o) in out.iter_mut().zip(range_mm).zip(dir).zip(off) {
+        let h = self.h;
+        let s = col * h..(col + 1) * h;
+        let (dx, dy, dz) = (
+            &self.d[0][s.clone()],
+            &self.d[1][s.clone()],
+            &self.d[2][s.clone()],
+        );
+        let (ox, oy, oz) = (&self.o[0][s.clone()], &self.o[1][s.clone()], &self.o[2][s]);
+        let n = h.min(range_mm.len()).min(out.len());
+        for i in 0..n {
+            let r = range_mm[i];
             let rf = r as f32;
             // Branch-free select keeps the loop vectorisable.
             let keep = if r == 0 { 0.0 } else { 1.0 };
-            *p = [
-                (d[0] * rf + o[0]) * keep,
-                (d[1] * rf + o[1]) * keep,
-                (d[2] * rf + o[2]) * keep,
+            out[i] = [
+                (dx[i] * rf + ox[i]) * keep,
+                (dy[i] * rf + oy[i]) * keep,
+                (dz[i] * rf + oz[i]) * keep,
             ];
         }
     }
