@@ -160,3 +160,31 @@ fn unknown_builtin_or_missing_file_lists_the_builtins() {
         "{e}"
     );
 }
+
+#[test]
+fn bad_network_field_names_it_and_its_line() {
+    let text = builtin("short-corridor").replace(
+        "section = { shape = \"arch\", width_m = 5.0, height_m = 4.0 }",
+        "section = { shape = \"arch\", width_m = -5.0, height_m = 4.0 }",
+    );
+    let e = error_of(&text);
+    let line = line_of(&text, "width_m = -5.0");
+    assert!(
+        e.contains("network.roadways[0].section.width_m") && e.contains(&format!("line {line}:")),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_network_shape_names_its_line() {
+    let text = builtin("short-corridor").replace(
+        "shape = \"arch\", width_m = 5.0",
+        "shape = \"circle\", width_m = 5.0",
+    );
+    let e = error_of(&text);
+    let line = line_of(&text, "circle");
+    assert!(
+        e.contains("circle") && e.contains(&format!("line {line}")),
+        "{e}"
+    );
+}

@@ -769,6 +769,10 @@ impl Scenario {
             "must be within ±10 km",
         )?;
 
+        s.network
+            .validate()
+            .map_err(|e| FieldError::new(e.field, e.message))?;
+
         let r = &s.route;
         check(
             r.waypoints.len() >= 2,
