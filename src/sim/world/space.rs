@@ -171,8 +171,8 @@ pub struct SpaceGrid {
     /// Cell → range in `items`.
     starts: Vec<u32>,
     items: Vec<u32>,
-    /// Vertical bounds per region, checked before the full depth test.
-    z_bounds: Vec<[f64; 2]>,
+    /// Bounds per region, checked before the full depth test.
+    boxes: Vec<([f64; 3], [f64; 3])>,
 }
 
 impl SpaceGrid {
@@ -213,7 +213,7 @@ impl SpaceGrid {
             ny,
             starts,
             items,
-            z_bounds: bounds.iter().map(|(lo, hi)| [lo[2], hi[2]]).collect(),
+            boxes: bounds.to_vec(),
         }
     }
 
@@ -229,10 +229,13 @@ impl SpaceGrid {
         } else {
             0..0
         };
-        let z = p.z;
+        let q = [p.x, p.y, p.z];
         self.items[range]
             .iter()
             .map(|&i| i as usize)
-            .filter(move |&i| z >= self.z_bounds[i][0] && z <= self.z_bounds[i][1])
+            .filter(move |&i| {
+                let (lo, hi) = &self.boxes[i];
+                (0..3).all(|k| q[k] >= lo[k] && q[k] <= hi[k])
+            })
     }
 }
