@@ -104,11 +104,13 @@ pub fn estimator_config(
     with_lidar: bool,
 ) -> Config {
     let s = &scenario.spec;
-    let mut c = Config::default();
-    c.origin = config::Origin {
-        latitude_deg: s.origin.lat_deg,
-        longitude_deg: s.origin.lon_deg,
-        height_m: s.origin.height_m,
+    let mut c = Config {
+        origin: config::Origin {
+            latitude_deg: s.origin.lat_deg,
+            longitude_deg: s.origin.lon_deg,
+            height_m: s.origin.height_m,
+        },
+        ..Config::default()
     };
     let imu = &s.sensors.imu;
     c.imu.rate_hz = imu.rate_hz;

@@ -153,7 +153,7 @@ impl Route {
         for i in 0..n - 1 {
             let d = (waypoints[i + 1] - waypoints[i]).xy();
             let len = d.norm();
-            if !(len > 1e-3) {
+            if len.is_nan() || len <= 1e-3 {
                 return Err(RouteError {
                     waypoint: i + 1,
                     message: format!(
