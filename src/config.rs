@@ -205,7 +205,10 @@ pub struct GnssConfig {
 
 impl Default for GnssConfig {
     fn default() -> Self {
-        Self { lever_arm_m: [0.0; 3], min_status: 0 }
+        Self {
+            lever_arm_m: [0.0; 3],
+            min_status: 0,
+        }
     }
 }
 
@@ -242,8 +245,15 @@ impl Default for EnableConfig {
 
 impl EnableConfig {
     /// The names `--disable` accepts, with the switch each turns off.
-    pub const NAMES: [&'static str; 7] =
-        ["earth-rate", "wheels", "nonholonomic", "zupt", "lidar", "targets", "gnss"];
+    pub const NAMES: [&'static str; 7] = [
+        "earth-rate",
+        "wheels",
+        "nonholonomic",
+        "zupt",
+        "lidar",
+        "targets",
+        "gnss",
+    ];
 
     /// Turns off the named part (`earth-rate`, `wheels`, …).
     pub fn disable(&mut self, name: &str) -> Result<()> {
@@ -255,7 +265,10 @@ impl EnableConfig {
             "lidar" => &mut self.lidar,
             "targets" => &mut self.targets,
             "gnss" => &mut self.gnss,
-            other => bail!("unknown part {other:?} to disable; allowed: {}", Self::NAMES.join(", ")),
+            other => bail!(
+                "unknown part {other:?} to disable; allowed: {}",
+                Self::NAMES.join(", ")
+            ),
         };
         *flag = false;
         Ok(())
@@ -309,7 +322,10 @@ pub fn extrinsic(t: &[f64; 3], r: &[f64; 9]) -> Result<Isometry3<f64>> {
     let m = Matrix3::from_row_slice(r);
     let err = (m.transpose() * m - Matrix3::identity()).abs().max();
     if err > 1e-6 || m.determinant() < 0.0 {
-        bail!("extrinsic_R is not a rotation (|RᵀR − I| = {err:.2e}, det = {:.3})", m.determinant());
+        bail!(
+            "extrinsic_R is not a rotation (|RᵀR − I| = {err:.2e}, det = {:.3})",
+            m.determinant()
+        );
     }
     Ok(Isometry3::from_parts(
         Translation3::from(Vector3::from_column_slice(t)),
@@ -374,7 +390,8 @@ fn path_text(path: &[Seg]) -> String {
 impl Config {
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Config> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -392,8 +409,14 @@ impl Config {
         if !problems.is_empty() {
             let mut out = String::new();
             for p in &problems {
-                let line = line_of_path(text, &p.path).map(|l| format!(":{l}")).unwrap_or_default();
-                out.push_str(&format!("\n  {source}{line}: `{}`: {}", path_text(&p.path), p.message));
+                let line = line_of_path(text, &p.path)
+                    .map(|l| format!(":{l}"))
+                    .unwrap_or_default();
+                out.push_str(&format!(
+                    "\n  {source}{line}: `{}`: {}",
+                    path_text(&p.path),
+                    p.message
+                ));
             }
             bail!("invalid configuration:{out}");
         }
@@ -407,7 +430,11 @@ impl Config {
 
     /// The geodetic origin of G.
     pub fn origin_geodetic(&self) -> crate::earth::Geodetic {
-        crate::earth::Geodetic::from_degrees(self.origin.latitude_deg, self.origin.longitude_deg, self.origin.height_m)
+        crate::earth::Geodetic::from_degrees(
+            self.origin.latitude_deg,
+            self.origin.longitude_deg,
+            self.origin.height_m,
+        )
     }
 
     /// Checks ranges; an empty list means valid.
@@ -416,17 +443,36 @@ impl Config {
         let mut out = Vec::new();
         let mut check = |ok: bool, path: Vec<Seg>, allowed: String| {
             if !ok {
-                out.push(Problem { path, message: allowed });
+                out.push(Problem {
+                    path,
+                    message: allowed,
+                });
             }
         };
         let o = &self.origin;
-        check((-90.0..=90.0).contains(&o.latitude_deg), vec![Key("origin"), Key("latitude_deg")], format!("{} is outside −90…90°", o.latitude_deg));
-        check((-180.0..=180.0).contains(&o.longitude_deg), vec![Key("origin"), Key("longitude_deg")], format!("{} is outside −180…180°", o.longitude_deg));
-        check((-12_000.0..=10_000.0).contains(&o.height_m), vec![Key("origin"), Key("height_m")], format!("{} m is outside −12 000…10 000 m", o.height_m));
+        check(
+            (-90.0..=90.0).contains(&o.latitude_deg),
+            vec![Key("origin"), Key("latitude_deg")],
+            format!("{} is outside −90…90°", o.latitude_deg),
+        );
+        check(
+            (-180.0..=180.0).contains(&o.longitude_deg),
+            vec![Key("origin"), Key("longitude_deg")],
+            format!("{} is outside −180…180°", o.longitude_deg),
+        );
+        check(
+            (-12_000.0..=10_000.0).contains(&o.height_m),
+            vec![Key("origin"), Key("height_m")],
+            format!("{} m is outside −12 000…10 000 m", o.height_m),
+        );
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let non_negative = |v: f64| v.is_finite() && v >= 0.0;
         let i = &self.imu;
-        check(positive(i.rate_hz) && i.rate_hz <= 10_000.0, vec![Key("imu"), Key("rate_hz")], "must be in (0, 10000] Hz".into());
+        check(
+            positive(i.rate_hz) && i.rate_hz <= 10_000.0,
+            vec![Key("imu"), Key("rate_hz")],
+            "must be in (0, 10000] Hz".into(),
+        );
         for (k, v) in [
             ("gyroscope_noise_density", i.gyroscope_noise_density),
             ("gyroscope_random_walk", i.gyroscope_random_walk),
@@ -435,9 +481,17 @@ impl Config {
             ("gyroscope_bias", i.gyroscope_bias),
             ("accelerometer_bias", i.accelerometer_bias),
         ] {
-            check(positive(v), vec![Key("imu"), Key(k)], "must be a positive number".into());
+            check(
+                positive(v),
+                vec![Key("imu"), Key(k)],
+                "must be a positive number".into(),
+            );
         }
-        check(positive(i.max_gap_s), vec![Key("imu"), Key("max_gap_s")], "must be a positive number of seconds".into());
+        check(
+            positive(i.max_gap_s),
+            vec![Key("imu"), Key("max_gap_s")],
+            "must be a positive number of seconds".into(),
+        );
         let w = &self.wheel;
         for (k, v) in [
             ("rate_hz", w.rate_hz),
@@ -449,46 +503,129 @@ impl Config {
             ("scale_factor_sigma", w.scale_factor_sigma),
             ("gate_chi2", w.gate_chi2),
         ] {
-            check(positive(v), vec![Key("wheel"), Key(k)], "must be a positive number".into());
+            check(
+                positive(v),
+                vec![Key("wheel"), Key(k)],
+                "must be a positive number".into(),
+            );
         }
-        check(non_negative(w.speed_noise_floor_mps), vec![Key("wheel"), Key("speed_noise_floor_mps")], "must be ≥ 0".into());
-        check(non_negative(w.scale_factor_random_walk), vec![Key("wheel"), Key("scale_factor_random_walk")], "must be ≥ 0".into());
+        check(
+            non_negative(w.speed_noise_floor_mps),
+            vec![Key("wheel"), Key("speed_noise_floor_mps")],
+            "must be ≥ 0".into(),
+        );
+        check(
+            non_negative(w.scale_factor_random_walk),
+            vec![Key("wheel"), Key("scale_factor_random_walk")],
+            "must be ≥ 0".into(),
+        );
         if let Err(e) = w.t_i_o() {
             check(false, vec![Key("wheel"), Key("extrinsic_R")], e.to_string());
         }
         let a = &self.alignment;
-        check(non_negative(a.static_duration_s) && a.static_duration_s <= 3600.0, vec![Key("alignment"), Key("static_duration_s")], "must be in [0, 3600] s".into());
-        check(positive(a.position_sigma_m), vec![Key("alignment"), Key("position_sigma_m")], "must be a positive number".into());
-        check(a.position_m.iter().all(|v| v.is_finite()), vec![Key("alignment"), Key("position_m")], "must be finite".into());
+        check(
+            non_negative(a.static_duration_s) && a.static_duration_s <= 3600.0,
+            vec![Key("alignment"), Key("static_duration_s")],
+            "must be in [0, 3600] s".into(),
+        );
+        check(
+            positive(a.position_sigma_m),
+            vec![Key("alignment"), Key("position_sigma_m")],
+            "must be a positive number".into(),
+        );
+        check(
+            a.position_m.iter().all(|v| v.is_finite()),
+            vec![Key("alignment"), Key("position_m")],
+            "must be finite".into(),
+        );
         let f = &self.filter;
-        check((1..=50).contains(&f.max_iteration), vec![Key("filter"), Key("max_iteration")], "must be in 1…50".into());
+        check(
+            (1..=50).contains(&f.max_iteration),
+            vec![Key("filter"), Key("max_iteration")],
+            "must be in 1…50".into(),
+        );
         for (k, v) in [
             ("zupt_gyro_threshold", f.zupt_gyro_threshold),
             ("zupt_accel_threshold", f.zupt_accel_threshold),
             ("zupt_window_s", f.zupt_window_s),
             ("zupt_sigma_mps", f.zupt_sigma_mps),
         ] {
-            check(positive(v), vec![Key("filter"), Key(k)], "must be a positive number".into());
+            check(
+                positive(v),
+                vec![Key("filter"), Key(k)],
+                "must be a positive number".into(),
+            );
         }
-        check((-1..=2).contains(&self.gnss.min_status), vec![Key("gnss"), Key("min_status")], "must be −1, 0, 1 or 2".into());
+        check(
+            (-1..=2).contains(&self.gnss.min_status),
+            vec![Key("gnss"), Key("min_status")],
+            "must be −1, 0, 1 or 2".into(),
+        );
         for (n, l) in self.lidars.iter().enumerate() {
-            check(!l.name.is_empty() && l.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'), vec![Key("lidar"), Index(n), Key("name")], "must be a non-empty name of letters, digits, '_' or '-'".into());
-            check(LIDAR_MODELS.contains(&l.model.as_str()), vec![Key("lidar"), Index(n), Key("model")], format!("unknown model {:?}; allowed: {}", l.model, LIDAR_MODELS.join(", ")));
-            check(positive(l.rate_hz) && l.rate_hz <= 100.0, vec![Key("lidar"), Index(n), Key("rate_hz")], "must be in (0, 100] Hz".into());
+            check(
+                !l.name.is_empty()
+                    && l.name
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'),
+                vec![Key("lidar"), Index(n), Key("name")],
+                "must be a non-empty name of letters, digits, '_' or '-'".into(),
+            );
+            check(
+                LIDAR_MODELS.contains(&l.model.as_str()),
+                vec![Key("lidar"), Index(n), Key("model")],
+                format!(
+                    "unknown model {:?}; allowed: {}",
+                    l.model,
+                    LIDAR_MODELS.join(", ")
+                ),
+            );
+            check(
+                positive(l.rate_hz) && l.rate_hz <= 100.0,
+                vec![Key("lidar"), Index(n), Key("rate_hz")],
+                "must be in (0, 100] Hz".into(),
+            );
             if let Err(e) = l.t_i_l() {
-                check(false, vec![Key("lidar"), Index(n), Key("extrinsic_R")], e.to_string());
+                check(
+                    false,
+                    vec![Key("lidar"), Index(n), Key("extrinsic_R")],
+                    e.to_string(),
+                );
             }
             if self.lidars[..n].iter().any(|o| o.name == l.name) {
-                check(false, vec![Key("lidar"), Index(n), Key("name")], format!("{:?} is used twice", l.name));
+                check(
+                    false,
+                    vec![Key("lidar"), Index(n), Key("name")],
+                    format!("{:?} is used twice", l.name),
+                );
             }
         }
         for (n, t) in self.targets.iter().enumerate() {
-            check((-90.0..=90.0).contains(&t.latitude_deg), vec![Key("target"), Index(n), Key("latitude_deg")], "outside −90…90°".into());
-            check((-180.0..=180.0).contains(&t.longitude_deg), vec![Key("target"), Index(n), Key("longitude_deg")], "outside −180…180°".into());
-            check(t.height_m.is_finite(), vec![Key("target"), Index(n), Key("height_m")], "must be finite".into());
-            check(positive(t.radius_m) && t.radius_m < 5.0, vec![Key("target"), Index(n), Key("radius_m")], "must be in (0, 5) m".into());
+            check(
+                (-90.0..=90.0).contains(&t.latitude_deg),
+                vec![Key("target"), Index(n), Key("latitude_deg")],
+                "outside −90…90°".into(),
+            );
+            check(
+                (-180.0..=180.0).contains(&t.longitude_deg),
+                vec![Key("target"), Index(n), Key("longitude_deg")],
+                "outside −180…180°".into(),
+            );
+            check(
+                t.height_m.is_finite(),
+                vec![Key("target"), Index(n), Key("height_m")],
+                "must be finite".into(),
+            );
+            check(
+                positive(t.radius_m) && t.radius_m < 5.0,
+                vec![Key("target"), Index(n), Key("radius_m")],
+                "must be in (0, 5) m".into(),
+            );
             if self.targets[..n].iter().any(|o| o.id == t.id) {
-                check(false, vec![Key("target"), Index(n), Key("id")], format!("target id {} is used twice", t.id));
+                check(
+                    false,
+                    vec![Key("target"), Index(n), Key("id")],
+                    format!("target id {} is used twice", t.id),
+                );
             }
         }
         out
@@ -497,7 +634,11 @@ impl Config {
 
 /// 1-based line of a byte offset.
 pub fn line_of_offset(text: &str, offset: usize) -> usize {
-    text.as_bytes()[..offset.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1
+    text.as_bytes()[..offset.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// The line where the key at `path` is written, if it is written (else the nearest parent's).
@@ -513,7 +654,9 @@ fn line_of_path(text: &str, path: &[Seg]) -> Option<usize> {
         best = Some(line_of_offset(text, key.span().start));
         let mut v = value;
         if let Some(Seg::Index(n)) = path.get(i + 1) {
-            let DeValue::Array(items) = v.get_ref() else { return best };
+            let DeValue::Array(items) = v.get_ref() else {
+                return best;
+            };
             v = items.get(*n)?;
             best = Some(line_of_offset(text, v.span().start));
             i += 1;
@@ -531,7 +674,8 @@ fn line_of_path(text: &str, path: &[Seg]) -> Option<usize> {
 mod tests {
     use super::*;
 
-    const MINIMAL: &str = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n";
+    const MINIMAL: &str =
+        "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n";
 
     #[test]
     fn minimal_config_gets_defaults() {
@@ -545,8 +689,20 @@ mod tests {
     #[test]
     fn roundtrip_through_toml() {
         let mut c = Config::from_toml_str(MINIMAL, "t").unwrap();
-        c.lidars.push(LidarConfig { name: "front".into(), model: "os1-128".into(), rate_hz: 10.0, extrinsic_t: [1.0, 0.0, 0.5], extrinsic_r: IDENTITY9 });
-        c.targets.push(TargetSurvey { id: 3, latitude_deg: 39.001, longitude_deg: 110.0, height_m: 1190.0, radius_m: 0.15 });
+        c.lidars.push(LidarConfig {
+            name: "front".into(),
+            model: "os1-128".into(),
+            rate_hz: 10.0,
+            extrinsic_t: [1.0, 0.0, 0.5],
+            extrinsic_r: IDENTITY9,
+        });
+        c.targets.push(TargetSurvey {
+            id: 3,
+            latitude_deg: 39.001,
+            longitude_deg: 110.0,
+            height_m: 1190.0,
+            radius_m: 0.15,
+        });
         let text = c.to_toml_string().unwrap();
         assert_eq!(Config::from_toml_str(&text, "t").unwrap(), c);
     }
@@ -554,23 +710,40 @@ mod tests {
     #[test]
     fn unknown_key_names_key_and_line() {
         let text = format!("{MINIMAL}[imu]\nrate_hz = 100.0\ngyro_noise = 1.0\n");
-        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
-        assert!(err.contains("c.toml:7") && err.contains("gyro_noise"), "{err}");
+        let err = Config::from_toml_str(&text, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("c.toml:7") && err.contains("gyro_noise"),
+            "{err}"
+        );
     }
 
     #[test]
     fn wrong_type_names_line() {
         let text = format!("{MINIMAL}[wheel]\nradius_m = \"big\"\n");
-        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        let err = Config::from_toml_str(&text, "c.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("c.toml:6"), "{err}");
     }
 
     #[test]
     fn out_of_range_names_key_line_and_allowed() {
-        let text = format!("{MINIMAL}[wheel]\nrate_hz = 20.0\nradius_m = -0.4\n[[lidar]]\nname = \"front\"\nmodel = \"velodyne\"\n");
-        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
-        assert!(err.contains("c.toml:7: `wheel.radius_m`: must be a positive number"), "{err}");
-        assert!(err.contains("c.toml:10: `lidar[0].model`: unknown model \"velodyne\""), "{err}");
+        let text = format!(
+            "{MINIMAL}[wheel]\nrate_hz = 20.0\nradius_m = -0.4\n[[lidar]]\nname = \"front\"\nmodel = \"velodyne\"\n"
+        );
+        let err = Config::from_toml_str(&text, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("c.toml:7: `wheel.radius_m`: must be a positive number"),
+            "{err}"
+        );
+        assert!(
+            err.contains("c.toml:10: `lidar[0].model`: unknown model \"velodyne\""),
+            "{err}"
+        );
     }
 
     #[test]
@@ -579,7 +752,12 @@ mod tests {
         e.disable("earth-rate").unwrap();
         e.disable("wheels").unwrap();
         assert!(!e.earth_rate && !e.wheels && e.zupt);
-        assert!(e.disable("magic").unwrap_err().to_string().contains("allowed"));
+        assert!(
+            e.disable("magic")
+                .unwrap_err()
+                .to_string()
+                .contains("allowed")
+        );
     }
 
     #[test]
@@ -588,11 +766,27 @@ mod tests {
         let shipped = Config::from_toml_str(text, "config.toml").unwrap();
         // Every key the serialiser writes appears in the shipped file (commented or not).
         let mut full = shipped.clone();
-        full.lidars.push(LidarConfig { name: "x".into(), model: "hap".into(), rate_hz: 10.0, extrinsic_t: [0.0; 3], extrinsic_r: IDENTITY9 });
-        full.targets.push(TargetSurvey { id: 1, latitude_deg: 0.0, longitude_deg: 0.0, height_m: 0.0, radius_m: 0.15 });
+        full.lidars.push(LidarConfig {
+            name: "x".into(),
+            model: "hap".into(),
+            rate_hz: 10.0,
+            extrinsic_t: [0.0; 3],
+            extrinsic_r: IDENTITY9,
+        });
+        full.targets.push(TargetSurvey {
+            id: 1,
+            latitude_deg: 0.0,
+            longitude_deg: 0.0,
+            height_m: 0.0,
+            radius_m: 0.15,
+        });
         for line in full.to_toml_string().unwrap().lines() {
             if let Some((key, _)) = line.split_once(" = ") {
-                assert!(text.contains(&format!("{} =", key.trim())), "config.toml does not document `{}`", key.trim());
+                assert!(
+                    text.contains(&format!("{} =", key.trim())),
+                    "config.toml does not document `{}`",
+                    key.trim()
+                );
             }
         }
         // Its values are the defaults.

@@ -52,7 +52,11 @@ pub struct Counters {
 }
 
 enum Phase {
-    Aligning { acc: StaticAccumulator, buffer: Vec<ImuSample>, gnss: Vec<Vector3<f64>> },
+    Aligning {
+        acc: StaticAccumulator,
+        buffer: Vec<ImuSample>,
+        gnss: Vec<Vector3<f64>>,
+    },
     Navigating(Box<Eskf>),
 }
 
@@ -83,15 +87,25 @@ const ZUPT_PERIOD_NS: i64 = 100_000_000;
 impl Estimator {
     pub fn new(cfg: &Config) -> Result<Self> {
         let frame = EnuFrame::new(cfg.origin_geodetic());
-        let window = (cfg.filter.zupt_window_s * cfg.imu.rate_hz).round().max(2.0) as usize;
+        let window = (cfg.filter.zupt_window_s * cfg.imu.rate_hz)
+            .round()
+            .max(2.0) as usize;
         let expected = (cfg.alignment.static_duration_s * cfg.imu.rate_hz * 1.2) as usize + 16;
         Ok(Self {
             t_i_o: cfg.wheel.t_i_o()?,
             frame,
-            phase: Phase::Aligning { acc: StaticAccumulator::default(), buffer: Vec::with_capacity(expected), gnss: Vec::new() },
+            phase: Phase::Aligning {
+                acc: StaticAccumulator::default(),
+                buffer: Vec::with_capacity(expected),
+                gnss: Vec::new(),
+            },
             last_imu: None,
             odometer: WheelOdometer::new(&cfg.wheel),
-            detector: ZeroVelocityDetector::new(window, cfg.filter.zupt_gyro_threshold, cfg.filter.zupt_accel_threshold),
+            detector: ZeroVelocityDetector::new(
+                window,
+                cfg.filter.zupt_gyro_threshold,
+                cfg.filter.zupt_accel_threshold,
+            ),
             last_zupt: i64::MIN,
             counters: Counters::default(),
             logged: 0,
@@ -158,7 +172,10 @@ impl Estimator {
             let gap = (s.t - prev.t) as f64 * 1e-9;
             if gap > self.cfg.imu.max_gap_s {
                 self.counters.imu_gaps_bridged += 1;
-                self.log_once(LOG_GAP, &format!("IMU gap of {gap:.3} s bridged by holding the last sample"));
+                self.log_once(
+                    LOG_GAP,
+                    &format!("IMU gap of {gap:.3} s bridged by holding the last sample"),
+                );
                 self.bridge(&prev, s);
             }
         }
@@ -174,7 +191,12 @@ impl Estimator {
                 if done {
                     self.finish_alignment();
                 }
-                PoseEstimate { t: s.t, pose, velocity: Vector3::zeros(), aligned: false }
+                PoseEstimate {
+                    t: s.t,
+                    pose,
+                    velocity: Vector3::zeros(),
+                    aligned: false,
+                }
             }
             Phase::Navigating(f) => {
                 if let Some(p) = prev
@@ -185,15 +207,29 @@ impl Estimator {
                         f.reset("non-finite state after propagation");
                     }
                 }
-                if self.cfg.enable.zupt && self.detector.is_stationary() && s.t - self.last_zupt >= ZUPT_PERIOD_NS {
+                if self.cfg.enable.zupt
+                    && self.detector.is_stationary()
+                    && s.t.saturating_sub(self.last_zupt) >= ZUPT_PERIOD_NS
+                {
                     self.last_zupt = s.t;
                     let max_iter = self.cfg.filter.max_iteration;
-                    if let UpdateOutcome::Accepted { .. } = f.update(&mut ZeroVelocity { sigma: self.cfg.filter.zupt_sigma_mps }, max_iter, None) {
+                    if let UpdateOutcome::Accepted { .. } = f.update(
+                        &mut ZeroVelocity {
+                            sigma: self.cfg.filter.zupt_sigma_mps,
+                        },
+                        max_iter,
+                        None,
+                    ) {
                         self.counters.zupt_updates += 1;
                     }
                 }
                 let x = &f.x;
-                PoseEstimate { t: s.t, pose: pose_of(&x.nav.p, &x.nav.r), velocity: x.nav.v, aligned: true }
+                PoseEstimate {
+                    t: s.t,
+                    pose: pose_of(&x.nav.p, &x.nav.r),
+                    velocity: x.nav.v,
+                    aligned: true,
+                }
             }
         };
         out(&estimate);
@@ -201,11 +237,16 @@ impl Estimator {
 
     /// Propagates across a gap by holding `prev` at the nominal rate up to just before `next`.
     fn bridge(&mut self, prev: &ImuSample, next: &ImuSample) {
-        let Phase::Navigating(f) = &mut self.phase else { return };
+        let Phase::Navigating(f) = &mut self.phase else {
+            return;
+        };
         let step = (1e9 / self.cfg.imu.rate_hz) as i64;
         let mut a = *prev;
         while a.t + step < next.t {
-            let b = ImuSample { t: a.t + step, ..*prev };
+            let b = ImuSample {
+                t: a.t + step,
+                ..*prev
+            };
             f.propagate(&a, &b);
             a = b;
         }
@@ -217,15 +258,11 @@ impl Estimator {
         let p = self.start_position();
         let r = match &self.phase {
             Phase::Aligning { acc, .. } => acc
-                .align(&self.frame.gravity(&p), &self.mechanization_earth_rate(), 0.0)
+                .align(&self.frame.gravity(&p), &self.frame.earth_rate(), 0.0)
                 .map_or(Matrix3::identity(), |a| a.r_g_i),
             Phase::Navigating(f) => f.x.nav.r,
         };
         pose_of(&p, &r)
-    }
-
-    fn mechanization_earth_rate(&self) -> Vector3<f64> {
-        if self.cfg.enable.earth_rate { self.frame.earth_rate() } else { Vector3::zeros() }
     }
 
     fn start_position(&self) -> Vector3<f64> {
@@ -242,22 +279,26 @@ impl Estimator {
     /// are run through the filter again with zero-velocity updates, refining tilt and biases.
     fn finish_alignment(&mut self) {
         let p0 = self.start_position();
-        let Phase::Aligning { acc, buffer, .. } = &mut self.phase else { return };
+        let Phase::Aligning { acc, buffer, .. } = &mut self.phase else {
+            return;
+        };
         let buffer = std::mem::take(buffer);
-        let earth = if self.cfg.enable.earth_rate { self.frame.earth_rate() } else { Vector3::zeros() };
-        let Some(coarse) = acc.align(&self.frame.gravity(&p0), &earth, 0.0) else { return };
+        // Gyrocompassing is the M-SINS's own alignment and always knows the Earth rate; the
+        // `earth_rate` switch (the paper's ablation) only concerns the mechanization.
+        let Some(coarse) = acc.align(&self.frame.gravity(&p0), &self.frame.earth_rate(), 0.0)
+        else {
+            return;
+        };
         let mech = Mechanization::new(self.frame.clone(), self.cfg.enable.earth_rate);
         let noise = ProcessNoise::from_config(&self.cfg.imu, &self.cfg.wheel);
         let imu = &self.cfg.imu;
         let lat = self.frame.origin().lat;
         let g = 9.8;
         let tilt_sigma = (imu.accelerometer_bias / g).max(1e-5) * 2.0;
-        let heading_sigma = if self.cfg.enable.earth_rate {
+        let heading_sigma = {
             let omega_h = crate::earth::OMEGA_IE * lat.cos();
             let noise = imu.gyroscope_noise_density / coarse.duration_s.max(1.0).sqrt();
             ((imu.gyroscope_bias.powi(2) + noise.powi(2)).sqrt() / omega_h).clamp(1e-4, 0.5) * 2.0
-        } else {
-            0.5
         };
         let mut p = Cov::zeros();
         let set = |p: &mut Cov, start: usize, len: usize, sigma: f64| {
@@ -273,15 +314,22 @@ impl Estimator {
         set(&mut p, idx::BG, 3, imu.gyroscope_bias);
         set(&mut p, idx::BA, 3, imu.accelerometer_bias);
         set(&mut p, idx::S, 1, self.cfg.wheel.scale_factor_sigma);
-        let mut eskf = Eskf::new(State::new(p0, coarse.r_g_i, Vector3::zeros()), p, mech, noise);
+        let mut eskf = Eskf::new(
+            State::new(p0, coarse.r_g_i, Vector3::zeros()),
+            p,
+            mech,
+            noise,
+        );
         let zupt_sigma = self.cfg.filter.zupt_sigma_mps;
         let max_iter = self.cfg.filter.max_iteration;
         let mut last_zupt = i64::MIN;
         for w in buffer.windows(2) {
             eskf.propagate(&w[0], &w[1]);
-            if self.cfg.enable.zupt && w[1].t - last_zupt >= ZUPT_PERIOD_NS {
+            if self.cfg.enable.zupt && w[1].t.saturating_sub(last_zupt) >= ZUPT_PERIOD_NS {
                 last_zupt = w[1].t;
-                if let UpdateOutcome::Accepted { .. } = eskf.update(&mut ZeroVelocity { sigma: zupt_sigma }, max_iter, None) {
+                if let UpdateOutcome::Accepted { .. } =
+                    eskf.update(&mut ZeroVelocity { sigma: zupt_sigma }, max_iter, None)
+                {
                     self.counters.zupt_updates += 1;
                 }
             }
@@ -310,7 +358,10 @@ impl Estimator {
             }
             Err(TickRejection::Jump) => {
                 self.counters.wheel_rejected_jump += 1;
-                self.log_once(LOG_JUMP, "wheel counter jumped (reset or wrap): interval rejected");
+                self.log_once(
+                    LOG_JUMP,
+                    "wheel counter jumped (reset or wrap): interval rejected",
+                );
                 return;
             }
         };
@@ -320,22 +371,35 @@ impl Estimator {
         {
             // The vehicle moved before the static period was over: align with what we have.
             if acc.duration_s() >= 0.25 * self.cfg.alignment.static_duration_s.max(1.0) {
-                self.log_once(LOG_MOVED, "vehicle moved before the static period ended: aligning on the shorter period");
+                self.log_once(
+                    LOG_MOVED,
+                    "vehicle moved before the static period ended: aligning on the shorter period",
+                );
                 self.finish_alignment();
             } else {
-                self.log_once(LOG_MOVED, "vehicle moving during alignment: restarting the static period");
-                self.phase = Phase::Aligning { acc: StaticAccumulator::default(), buffer: Vec::new(), gnss: Vec::new() };
+                self.log_once(
+                    LOG_MOVED,
+                    "vehicle moving during alignment: restarting the static period",
+                );
+                self.phase = Phase::Aligning {
+                    acc: StaticAccumulator::default(),
+                    buffer: Vec::new(),
+                    gnss: Vec::new(),
+                };
             }
         }
         if !self.cfg.enable.wheels {
             return;
         }
-        let Phase::Navigating(f) = &mut self.phase else { return };
+        let Phase::Navigating(f) = &mut self.phase else {
+            return;
+        };
         let Some(imu) = self.last_imu else { return };
         let x = f.x;
         let omega_body = f.rate_relative_to_g(&imu.gyro);
         let mech = f.mechanization();
-        let a_g = x.nav.r * (imu.accel - x.b_a) + mech.gravity(&x.nav.p) - 2.0 * mech.omega_ie().cross(&x.nav.v);
+        let a_g = x.nav.r * (imu.accel - x.b_a) + mech.gravity(&x.nav.p)
+            - 2.0 * mech.omega_ie().cross(&x.nav.v);
         let r_io = self.t_i_o.rotation.to_rotation_matrix().into_inner();
         let accel_forward = (r_io.transpose() * x.nav.r.transpose() * a_g).x;
         let mut model = WheelVelocity {
@@ -344,13 +408,24 @@ impl Estimator {
             accel_forward,
             omega_ie: mech.omega_ie(),
             t_i_o: self.t_i_o,
-            nonholonomic_sigma: self.cfg.enable.nonholonomic.then_some(self.cfg.wheel.nonholonomic_sigma_mps),
+            nonholonomic_sigma: self
+                .cfg
+                .enable
+                .nonholonomic
+                .then_some(self.cfg.wheel.nonholonomic_sigma_mps),
         };
-        match f.update(&mut model, self.cfg.filter.max_iteration, Some(self.cfg.wheel.gate_chi2)) {
+        match f.update(
+            &mut model,
+            self.cfg.filter.max_iteration,
+            Some(self.cfg.wheel.gate_chi2),
+        ) {
             UpdateOutcome::Accepted { .. } => self.counters.wheel_updates += 1,
             UpdateOutcome::Rejected { chi2 } => {
                 self.counters.wheel_rejected_gate += 1;
-                self.log_once(LOG_SLIP, &format!("wheel speed rejected by the χ² gate ({chi2:.1}): slip?"));
+                self.log_once(
+                    LOG_SLIP,
+                    &format!("wheel speed rejected by the χ² gate ({chi2:.1}): slip?"),
+                );
             }
             UpdateOutcome::Failed => self.counters.wheel_failed += 1,
         }
@@ -365,9 +440,17 @@ impl Estimator {
             self.counters.gnss_fixes_ignored += 1;
             return;
         }
-        let p_ant = self.frame.to_enu(&Geodetic::from_degrees(g.latitude_deg, g.longitude_deg, g.altitude_m));
+        let p_ant = self.frame.to_enu(&Geodetic::from_degrees(
+            g.latitude_deg,
+            g.longitude_deg,
+            g.altitude_m,
+        ));
         let lever = Vector3::from_column_slice(&self.cfg.gnss.lever_arm_m);
-        let r = self.provisional_pose().rotation.to_rotation_matrix().into_inner();
+        let r = self
+            .provisional_pose()
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
         if let Phase::Aligning { gnss, .. } = &mut self.phase {
             gnss.push(p_ant - r * lever);
             self.counters.gnss_fixes_used += 1;

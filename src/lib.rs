@@ -5,6 +5,7 @@
 //! Conventions (frames G, I, L, O; `T_a_b`; time in i64 ns) are those of DESIGN.md.
 
 pub mod config;
+pub mod demo;
 pub mod earth;
 pub mod estimator;
 pub mod eval;

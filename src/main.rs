@@ -4,7 +4,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "minenav", version, about = "Navigation and global mapping for underground coal mines")]
+#[command(
+    name = "minenav",
+    version,
+    about = "Navigation and global mapping for underground coal mines"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -16,6 +20,44 @@ enum Command {
     Sim(minenav::sim::SimArgs),
     /// Compare an estimated trajectory with the truth (APE, RPE, start-to-end, yaw).
     Eval(minenav::eval::EvalArgs),
+    /// Run the estimator on a recorded sensor log: writes OUT/trajectory.tum and OUT/summary.json.
+    Replay(minenav::replay::ReplayArgs),
+    /// Decode a sensor capture and print one JSON object per measurement.
+    Decode(DecodeArgs),
+    /// The main job on a built-in default: simulate a mine, estimate, report accuracy.
+    Demo(minenav::demo::DemoArgs),
+}
+
+/// Arguments of `minenav decode`.
+#[derive(clap::Args, Debug)]
+struct DecodeArgs {
+    /// kvh, ouster (pcap), livox (pcap), candump, dwm1001, nmea.
+    kind: String,
+    /// The capture.
+    file: std::path::PathBuf,
+    /// Sensor metadata (Ouster JSON).
+    #[arg(long)]
+    metadata: Option<std::path::PathBuf>,
+    /// Driver configuration (TOML).
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// Write each assembled LiDAR frame as PLY (x y z intensity t) into this directory.
+    #[arg(long)]
+    points_dir: Option<std::path::PathBuf>,
+}
+
+fn decode(args: &DecodeArgs) -> anyhow::Result<()> {
+    let opts = minenav_drivers::decode::DecodeOptions {
+        metadata: args.metadata.clone(),
+        config: args.config.clone(),
+        points_dir: args.points_dir.clone(),
+    };
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let summary = minenav_drivers::decode::decode(&args.kind, &args.file, &opts, &mut out)?;
+    std::io::Write::flush(&mut out)?;
+    eprintln!("{}", serde_json::to_string(&summary)?);
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -30,6 +72,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(args) => minenav::sim::run(&args),
         Command::Eval(args) => minenav::eval::run(&args),
+        Command::Replay(args) => minenav::replay::run(&args),
+        Command::Decode(args) => decode(&args),
+        Command::Demo(args) => minenav::demo::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

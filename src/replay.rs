@@ -66,14 +66,21 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     for part in &args.disable {
         cfg.enable.disable(part)?;
     }
-    std::fs::create_dir_all(&args.output).with_context(|| format!("cannot create {}", args.output.display()))?;
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
     let reader = LogReader::open(&args.log)?;
     let summary = reader.summary().ok();
     let total = summary.as_ref().map_or(0, |s| s.message_count);
-    let bar = if args.quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(total) };
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(total)
+    };
     bar.set_style(
-        indicatif::ProgressStyle::with_template("replay {bar:40} {pos}/{len} messages, {elapsed} ({eta} left)")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template(
+            "replay {bar:40} {pos}/{len} messages, {elapsed} ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut estimator = Estimator::new(&cfg)?;
     let mut tum = TumWriter::create(args.output.join("trajectory.tum"))?;
@@ -101,7 +108,11 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             continue;
         }
         newest = newest.max(t);
-        heap.push(Reverse(Pending { t, seq, m: msg.measurement }));
+        heap.push(Reverse(Pending {
+            t,
+            seq,
+            m: msg.measurement,
+        }));
         seq += 1;
         while let Some(Reverse(top)) = heap.peek() {
             if top.t > newest - REORDER_WINDOW_NS {
@@ -136,7 +147,8 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "disabled": args.disable,
     });
     let path = args.output.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     eprintln!(
         "replay: {poses} poses → {}; aligned: {}; wheel updates {} (rejected: {} gate, {} jump); ZUPT {}; resets {}",
         args.output.join("trajectory.tum").display(),

@@ -43,13 +43,19 @@ impl StaticAccumulator {
     }
 
     pub fn duration_s(&self) -> f64 {
-        self.first_t.map_or(0.0, |t0| (self.last_t - t0) as f64 * 1e-9)
+        self.first_t
+            .map_or(0.0, |t0| (self.last_t - t0) as f64 * 1e-9)
     }
 
     /// Coarse alignment from the means so far. `gravity_g` is g^G at the vehicle's position and
     /// `earth_rate_g` ω_ie^G. None before any sample or when the pair is degenerate (at a pole,
     /// or with the Earth-rate compensation disabled, heading falls back to `fallback_heading`).
-    pub fn align(&self, gravity_g: &Vector3<f64>, earth_rate_g: &Vector3<f64>, fallback_heading: f64) -> Option<CoarseAlignment> {
+    pub fn align(
+        &self,
+        gravity_g: &Vector3<f64>,
+        earth_rate_g: &Vector3<f64>,
+        fallback_heading: f64,
+    ) -> Option<CoarseAlignment> {
         if self.count == 0 {
             return None;
         }
@@ -59,12 +65,20 @@ impl StaticAccumulator {
         if mean_accel.norm() < 1.0 {
             return None; // not an accelerometer at rest on Earth
         }
-        let r_g_i = if earth_rate_g.norm() > 0.0 && mean_accel.cross(&mean_gyro).norm() > 1e-3 * mean_accel.norm() * earth_rate_g.norm() {
+        let r_g_i = if earth_rate_g.norm() > 0.0
+            && mean_accel.cross(&mean_gyro).norm() > 1e-3 * mean_accel.norm() * earth_rate_g.norm()
+        {
             triad(&mean_accel, &mean_gyro, &-gravity_g, earth_rate_g)
         } else {
             level_only(&mean_accel, &-gravity_g, fallback_heading)
         };
-        Some(CoarseAlignment { r_g_i, mean_gyro, mean_accel, duration_s: self.duration_s(), samples: self.count })
+        Some(CoarseAlignment {
+            r_g_i,
+            mean_gyro,
+            mean_accel,
+            duration_s: self.duration_s(),
+            samples: self.count,
+        })
     }
 }
 
@@ -77,7 +91,12 @@ fn triad_basis(primary: &Vector3<f64>, secondary: &Vector3<f64>) -> Matrix3<f64>
 }
 
 /// R with R·b1 ∥ r1 exactly and R·b2 as close to r2 as the pair allows.
-pub fn triad(b1: &Vector3<f64>, b2: &Vector3<f64>, r1: &Vector3<f64>, r2: &Vector3<f64>) -> Matrix3<f64> {
+pub fn triad(
+    b1: &Vector3<f64>,
+    b2: &Vector3<f64>,
+    r1: &Vector3<f64>,
+    r2: &Vector3<f64>,
+) -> Matrix3<f64> {
     triad_basis(r1, r2) * triad_basis(b1, b2).transpose()
 }
 
@@ -115,7 +134,11 @@ mod tests {
             let r_true = nalgebra::Rotation3::from_euler_angles(rpy.0, rpy.1, rpy.2).into_inner();
             let mut acc = StaticAccumulator::default();
             for k in 0..100 {
-                acc.add(k * 10_000_000, &(r_true.transpose() * w), &(r_true.transpose() * -g));
+                acc.add(
+                    k * 10_000_000,
+                    &(r_true.transpose() * w),
+                    &(r_true.transpose() * -g),
+                );
             }
             let a = acc.align(&g, &w, 0.0).unwrap();
             let err = so3::log(&(r_true.transpose() * a.r_g_i)).norm();
@@ -126,15 +149,26 @@ mod tests {
     #[test]
     fn east_gyro_bias_gives_the_textbook_heading_error() {
         let lat = 39f64.to_radians();
-        let frame = EnuFrame::new(Geodetic { lat, lon: 1.9, h: 0.0 });
+        let frame = EnuFrame::new(Geodetic {
+            lat,
+            lon: 1.9,
+            h: 0.0,
+        });
         let (g, w) = (frame.gravity(&Vector3::zeros()), frame.earth_rate());
         let r_true = Matrix3::identity(); // body x east, y north
         let bias = 0.015 * crate::config::DEG_PER_HOUR;
         let mut acc = StaticAccumulator::default();
-        acc.add(0, &(r_true.transpose() * w + Vector3::new(bias, 0.0, 0.0)), &(r_true.transpose() * -g));
+        acc.add(
+            0,
+            &(r_true.transpose() * w + Vector3::new(bias, 0.0, 0.0)),
+            &(r_true.transpose() * -g),
+        );
         let a = acc.align(&g, &w, 0.0).unwrap();
         let yaw_err = so3::log(&(r_true.transpose() * a.r_g_i)).z.abs();
         let theory = bias / (crate::earth::OMEGA_IE * lat.cos());
-        assert!((yaw_err - theory).abs() < 0.01 * theory, "{yaw_err} vs {theory}");
+        assert!(
+            (yaw_err - theory).abs() < 0.01 * theory,
+            "{yaw_err} vs {theory}"
+        );
     }
 }

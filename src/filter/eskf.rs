@@ -62,15 +62,27 @@ pub struct NormalEquations {
 
 impl Default for NormalEquations {
     fn default() -> Self {
-        Self { lambda: Cov::zeros(), eta: ErrorVec::zeros(), rr: 0.0, rows: 0 }
+        Self {
+            lambda: Cov::zeros(),
+            eta: ErrorVec::zeros(),
+            rr: 0.0,
+            rows: 0,
+        }
     }
 }
 
 impl NormalEquations {
     /// Adds an M-row residual `r = z − h(x)` with Jacobian `H = ∂h/∂δx` and noise covariance
     /// `R` (must be positive definite; returns false otherwise).
-    pub fn add<const M: usize>(&mut self, r: &SMatrix<f64, M, 1>, h: &SMatrix<f64, M, N>, noise: &SMatrix<f64, M, M>) -> bool {
-        let Some(chol) = noise.cholesky() else { return false };
+    pub fn add<const M: usize>(
+        &mut self,
+        r: &SMatrix<f64, M, 1>,
+        h: &SMatrix<f64, M, N>,
+        noise: &SMatrix<f64, M, M>,
+    ) -> bool {
+        let Some(chol) = noise.cholesky() else {
+            return false;
+        };
         let r_inv = chol.inverse();
         let ht_rinv = h.transpose() * r_inv;
         self.lambda += ht_rinv * h;
@@ -89,9 +101,14 @@ pub trait MeasurementModel {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UpdateOutcome {
-    Accepted { chi2: f64, iterations: u32 },
+    Accepted {
+        chi2: f64,
+        iterations: u32,
+    },
     /// Innovation χ² above the gate: the measurement is not used.
-    Rejected { chi2: f64 },
+    Rejected {
+        chi2: f64,
+    },
     /// The model could not be linearised or the equations were singular.
     Failed,
 }
@@ -107,7 +124,14 @@ pub struct Eskf {
 
 impl Eskf {
     pub fn new(x: State, p: Cov, mech: Mechanization, noise: ProcessNoise) -> Self {
-        Self { x, p, mech, noise, last_good: (x, p), resets: 0 }
+        Self {
+            x,
+            p,
+            mech,
+            noise,
+            last_good: (x, p),
+            resets: 0,
+        }
     }
 
     pub fn mechanization(&self) -> &Mechanization {
@@ -150,22 +174,33 @@ impl Eskf {
         let f = (u.f0 + u.f1) * 0.5;
         let r = self.x.nav.r;
         let rf = r * so3::hat(&f);
+        // Body-frame velocity increment and ∫ Exp(θ(τ)) dτ to first order in the rotation: a
+        // vehicle turning at 0.5 rad/s changes them by 0.25 % per 10 ms step.
+        let dv_body = f * h + w.cross(&f) * (h * h / 2.0);
+        let rot_integral = Matrix3::identity() * h + so3::hat(&w) * (h * h / 2.0);
         let mut m = Cov::identity();
-        let mut set = |row: usize, col: usize, b: &Matrix3<f64>| m.fixed_view_mut::<3, 3>(row, col).copy_from(b);
+        let mut set = |row: usize, col: usize, b: &Matrix3<f64>| {
+            m.fixed_view_mut::<3, 3>(row, col).copy_from(b)
+        };
         let g_grad = self.gravity_gradient();
         let i3 = Matrix3::identity();
         // Position rows.
         set(idx::P, idx::V, &(i3 * h));
         set(idx::P, idx::TH, &(-rf * (h * h / 2.0)));
+        set(idx::P, idx::BG, &(rf * (h * h * h / 6.0)));
         set(idx::P, idx::BA, &(-r * (h * h / 2.0)));
         // Attitude rows.
         set(idx::TH, idx::TH, &so3::exp(&(-w * h)));
         set(idx::TH, idx::BG, &(-so3::right_jacobian(&(w * h)) * h));
         // Velocity rows.
         set(idx::V, idx::P, &(g_grad * h));
-        set(idx::V, idx::TH, &(-rf * h));
-        set(idx::V, idx::V, &(i3 - so3::hat(&self.mech.omega_ie()) * (2.0 * h)));
-        set(idx::V, idx::BA, &(-r * h));
+        set(idx::V, idx::TH, &(-r * so3::hat(&dv_body)));
+        set(
+            idx::V,
+            idx::V,
+            &(i3 - so3::hat(&self.mech.omega_ie()) * (2.0 * h)),
+        );
+        set(idx::V, idx::BA, &(-r * rot_integral));
         set(idx::V, idx::BG, &(rf * (h * h / 2.0)));
         m
     }
@@ -193,14 +228,29 @@ impl Eskf {
             self.p[(idx::P + i, idx::V + i)] += qa * dt / 2.0;
             self.p[(idx::V + i, idx::P + i)] += qa * dt / 2.0;
         }
-        add(&mut self.p, idx::BG, 3, n.gyro_bias_rw * n.gyro_bias_rw * dt);
-        add(&mut self.p, idx::BA, 3, n.accel_bias_rw * n.accel_bias_rw * dt);
+        add(
+            &mut self.p,
+            idx::BG,
+            3,
+            n.gyro_bias_rw * n.gyro_bias_rw * dt,
+        );
+        add(
+            &mut self.p,
+            idx::BA,
+            3,
+            n.accel_bias_rw * n.accel_bias_rw * dt,
+        );
         add(&mut self.p, idx::S, 1, n.scale_rw * n.scale_rw * dt);
     }
 
     /// Iterated update with at most `max_iter` Gauss-Newton steps; with `gate`, a measurement
     /// whose innovation χ² (at the prior) exceeds it is rejected and the state left unchanged.
-    pub fn update(&mut self, model: &mut dyn MeasurementModel, max_iter: u32, gate: Option<f64>) -> UpdateOutcome {
+    pub fn update(
+        &mut self,
+        model: &mut dyn MeasurementModel,
+        max_iter: u32,
+        gate: Option<f64>,
+    ) -> UpdateOutcome {
         let Some(p_inv) = self.p.cholesky().map(|c| c.inverse()) else {
             self.reset("covariance is not positive definite before an update");
             return UpdateOutcome::Failed;
@@ -216,7 +266,9 @@ impl Eskf {
             if !model.accumulate(&xi, &mut eq) || eq.rows == 0 {
                 return UpdateOutcome::Failed;
             }
-            let Some(chol) = (p_inv + eq.lambda).cholesky() else { return UpdateOutcome::Failed };
+            let Some(chol) = (p_inv + eq.lambda).cholesky() else {
+                return UpdateOutcome::Failed;
+            };
             if it == 0 {
                 chi2 = eq.rr - eq.eta.dot(&chol.solve(&eq.eta));
                 if let Some(g) = gate
@@ -254,10 +306,22 @@ impl Eskf {
     /// produced a non-finite covariance) and says so.
     pub fn reset(&mut self, why: &str) {
         self.resets += 1;
-        tracing::warn!(resets = self.resets, "filter diverged ({why}): back to the last good state");
+        tracing::warn!(
+            resets = self.resets,
+            "filter diverged ({why}): back to the last good state"
+        );
         let (x, p) = self.last_good;
         // Keep the latest time's velocity/position if finite; otherwise the whole last good state.
-        self.x = if self.x.is_finite() { State { b_g: x.b_g, b_a: x.b_a, scale: x.scale, ..self.x } } else { x };
+        self.x = if self.x.is_finite() {
+            State {
+                b_g: x.b_g,
+                b_a: x.b_a,
+                scale: x.scale,
+                ..self.x
+            }
+        } else {
+            x
+        };
         self.p = p;
     }
 }
@@ -270,11 +334,18 @@ mod tests {
     use nalgebra::DMatrix;
 
     fn filter() -> Eskf {
-        let mech = Mechanization::new(EnuFrame::new(Geodetic::from_degrees(39.0, 110.0, 1000.0)), true);
+        let mech = Mechanization::new(
+            EnuFrame::new(Geodetic::from_degrees(39.0, 110.0, 1000.0)),
+            true,
+        );
         let x = State {
             b_g: Vector3::new(1e-6, -2e-6, 3e-6),
             b_a: Vector3::new(1e-3, -2e-3, 5e-4),
-            ..State::new(Vector3::new(30.0, -20.0, -5.0), so3::exp(&Vector3::new(0.05, -0.1, 1.2)), Vector3::new(2.0, 1.5, -0.2))
+            ..State::new(
+                Vector3::new(30.0, -20.0, -5.0),
+                so3::exp(&Vector3::new(0.05, -0.1, 1.2)),
+                Vector3::new(2.0, 1.5, -0.2),
+            )
         };
         let noise = ProcessNoise::from_config(&ImuConfig::default(), &WheelConfig::default());
         Eskf::new(x, Cov::identity() * 1e-4, mech, noise)
@@ -284,15 +355,35 @@ mod tests {
     #[test]
     fn transition_matches_finite_differences_of_the_mechanization() {
         let eskf = filter();
-        let s0 = ImuSample { t: 0, gyro: Vector3::new(0.02, -0.01, 0.4), accel: Vector3::new(0.5, 0.3, 9.9) };
-        let s1 = ImuSample { t: 10_000_000, gyro: Vector3::new(0.03, -0.02, 0.38), accel: Vector3::new(0.45, 0.35, 9.85) };
-        let inc_at = |x: &State| ImuIncrement { dt: 0.01, w0: s0.gyro - x.b_g, w1: s1.gyro - x.b_g, f0: s0.accel - x.b_a, f1: s1.accel - x.b_a };
+        let s0 = ImuSample {
+            t: 0,
+            gyro: Vector3::new(0.02, -0.01, 0.4),
+            accel: Vector3::new(0.5, 0.3, 9.9),
+        };
+        let s1 = ImuSample {
+            t: 10_000_000,
+            gyro: Vector3::new(0.03, -0.02, 0.38),
+            accel: Vector3::new(0.45, 0.35, 9.85),
+        };
+        let inc_at = |x: &State| ImuIncrement {
+            dt: 0.01,
+            w0: s0.gyro - x.b_g,
+            w1: s1.gyro - x.b_g,
+            f0: s0.accel - x.b_a,
+            f1: s1.accel - x.b_a,
+        };
         let x0 = eskf.x;
-        let x1 = State { nav: eskf.mechanization().propagate(&x0.nav, &inc_at(&x0)), ..x0 };
+        let x1 = State {
+            nav: eskf.mechanization().propagate(&x0.nav, &inc_at(&x0)),
+            ..x0
+        };
         let num = numerical_jacobian_matrix(
             &|d: &[f64]| {
                 let xd = x0.boxplus(&ErrorVec::from_column_slice(d));
-                let next = State { nav: eskf.mechanization().propagate(&xd.nav, &inc_at(&xd)), ..xd };
+                let next = State {
+                    nav: eskf.mechanization().propagate(&xd.nav, &inc_at(&xd)),
+                    ..xd
+                };
                 next.boxminus(&x1).as_slice().to_vec()
             },
             &[0.0; N],
@@ -300,7 +391,7 @@ mod tests {
         );
         let analytic = eskf.transition(&inc_at(&x0));
         let a = DMatrix::from_iterator(N, N, analytic.iter().cloned());
-        // Terms of order dt³ and ω_ie·dt² are left out of F: a few 1e-6 in the position rows.
-        assert_dmatrix_close(&a, &num, 2e-6, "F");
+        // Terms of order ω² f dt³ are left out of F (≈ 3e-7 here).
+        assert_dmatrix_close(&a, &num, 1e-6, "F");
     }
 }

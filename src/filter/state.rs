@@ -35,7 +35,12 @@ pub struct State {
 
 impl State {
     pub fn new(p: Vector3<f64>, r: Matrix3<f64>, v: Vector3<f64>) -> Self {
-        Self { nav: NavState { p, r, v }, b_g: Vector3::zeros(), b_a: Vector3::zeros(), scale: 1.0 }
+        Self {
+            nav: NavState { p, r, v },
+            b_g: Vector3::zeros(),
+            b_a: Vector3::zeros(),
+            scale: 1.0,
+        }
     }
 
     /// `x ⊞ δx`.
@@ -56,17 +61,29 @@ impl State {
     /// `x ⊟ y`, the error state that takes y to x.
     pub fn boxminus(&self, y: &State) -> ErrorVec {
         let mut d = ErrorVec::zeros();
-        d.fixed_rows_mut::<3>(idx::P).copy_from(&(self.nav.p - y.nav.p));
-        d.fixed_rows_mut::<3>(idx::TH).copy_from(&so3::log(&(y.nav.r.transpose() * self.nav.r)));
-        d.fixed_rows_mut::<3>(idx::V).copy_from(&(self.nav.v - y.nav.v));
-        d.fixed_rows_mut::<3>(idx::BG).copy_from(&(self.b_g - y.b_g));
-        d.fixed_rows_mut::<3>(idx::BA).copy_from(&(self.b_a - y.b_a));
+        d.fixed_rows_mut::<3>(idx::P)
+            .copy_from(&(self.nav.p - y.nav.p));
+        d.fixed_rows_mut::<3>(idx::TH)
+            .copy_from(&so3::log(&(y.nav.r.transpose() * self.nav.r)));
+        d.fixed_rows_mut::<3>(idx::V)
+            .copy_from(&(self.nav.v - y.nav.v));
+        d.fixed_rows_mut::<3>(idx::BG)
+            .copy_from(&(self.b_g - y.b_g));
+        d.fixed_rows_mut::<3>(idx::BA)
+            .copy_from(&(self.b_a - y.b_a));
         d[idx::S] = self.scale - y.scale;
         d
     }
 
     pub fn is_finite(&self) -> bool {
-        self.nav.p.iter().chain(self.nav.v.iter()).chain(self.nav.r.iter()).chain(self.b_g.iter()).chain(self.b_a.iter()).all(|v| v.is_finite())
+        self.nav
+            .p
+            .iter()
+            .chain(self.nav.v.iter())
+            .chain(self.nav.r.iter())
+            .chain(self.b_g.iter())
+            .chain(self.b_a.iter())
+            .all(|v| v.is_finite())
             && self.scale.is_finite()
     }
 }
@@ -77,7 +94,11 @@ mod tests {
 
     #[test]
     fn boxplus_boxminus_invert() {
-        let x = State::new(Vector3::new(1.0, 2.0, 3.0), so3::exp(&Vector3::new(0.1, -0.4, 2.0)), Vector3::new(3.0, 0.0, 0.1));
+        let x = State::new(
+            Vector3::new(1.0, 2.0, 3.0),
+            so3::exp(&Vector3::new(0.1, -0.4, 2.0)),
+            Vector3::new(3.0, 0.0, 0.1),
+        );
         let mut dx = ErrorVec::zeros();
         for i in 0..N {
             dx[i] = 0.01 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 };

@@ -50,7 +50,12 @@ pub struct WheelOdometer {
 
 impl WheelOdometer {
     pub fn new(cfg: &WheelConfig) -> Self {
-        Self { cfg: cfg.clone(), last: None, max_speed: 30.0, max_interval_s: 1.0 }
+        Self {
+            cfg: cfg.clone(),
+            last: None,
+            max_speed: 30.0,
+            max_interval_s: 1.0,
+        }
     }
 
     /// Metres per pulse at the nominal radius.
@@ -71,7 +76,10 @@ impl WheelOdometer {
         if dt > self.max_interval_s {
             return Err(TickRejection::Gap);
         }
-        let (Some(dl), Some(dr)) = (ticks.left.checked_sub(prev.left), ticks.right.checked_sub(prev.right)) else {
+        let (Some(dl), Some(dr)) = (
+            ticks.left.checked_sub(prev.left),
+            ticks.right.checked_sub(prev.right),
+        ) else {
             return Err(TickRejection::Jump);
         };
         let q = self.pulse_length();
@@ -84,8 +92,17 @@ impl WheelOdometer {
         // wheel, / √2 for the mean of two.
         let quantisation = q / (12f64.sqrt() * dt) / 2f64.sqrt();
         let relative = self.cfg.speed_noise * speed.abs();
-        let sigma = (relative * relative + quantisation * quantisation + self.cfg.speed_noise_floor_mps.powi(2)).sqrt();
-        Ok(Some(WheelSpeed { t: ticks.t, dt, speed, still: dl == 0 && dr == 0, sigma }))
+        let sigma = (relative * relative
+            + quantisation * quantisation
+            + self.cfg.speed_noise_floor_mps.powi(2))
+        .sqrt();
+        Ok(Some(WheelSpeed {
+            t: ticks.t,
+            dt,
+            speed,
+            still: dl == 0 && dr == 0,
+            sigma,
+        }))
     }
 }
 
@@ -114,9 +131,12 @@ impl WheelVelocity {
         let u = r_io.transpose() * (v_body + self.omega_body.cross(&p_io));
         let mut h = SMatrix::<f64, 3, N>::zeros();
         let rot = r_io.transpose();
-        h.fixed_view_mut::<3, 3>(0, idx::V).copy_from(&(rot * r.transpose()));
-        h.fixed_view_mut::<3, 3>(0, idx::TH).copy_from(&(rot * (so3::hat(&v_body) + so3::hat(&p_io) * so3::hat(&earth_body))));
-        h.fixed_view_mut::<3, 3>(0, idx::BG).copy_from(&(rot * so3::hat(&p_io)));
+        h.fixed_view_mut::<3, 3>(0, idx::V)
+            .copy_from(&(rot * r.transpose()));
+        h.fixed_view_mut::<3, 3>(0, idx::TH)
+            .copy_from(&(rot * (so3::hat(&v_body) + so3::hat(&p_io) * so3::hat(&earth_body))));
+        h.fixed_view_mut::<3, 3>(0, idx::BG)
+            .copy_from(&(rot * so3::hat(&p_io)));
         (u, h)
     }
 
@@ -138,10 +158,18 @@ impl MeasurementModel for WheelVelocity {
         // Jacobian is H as computed; r = −(u_x − s v) − lag term.
         let sigma_v = self.speed.sigma * x.scale.abs().max(0.5);
         match self.nonholonomic_sigma {
-            Some(s) => eq.add(&r, &h, &Matrix3::from_diagonal(&Vector3::new(sigma_v * sigma_v, s * s, s * s))),
+            Some(s) => eq.add(
+                &r,
+                &h,
+                &Matrix3::from_diagonal(&Vector3::new(sigma_v * sigma_v, s * s, s * s)),
+            ),
             None => {
                 let h1 = h.fixed_rows::<1>(0).into_owned();
-                eq.add(&Vector1::new(r.x), &h1, &SMatrix::<f64, 1, 1>::new(sigma_v * sigma_v))
+                eq.add(
+                    &Vector1::new(r.x),
+                    &h1,
+                    &SMatrix::<f64, 1, 1>::new(sigma_v * sigma_v),
+                )
             }
         }
     }
@@ -150,22 +178,35 @@ impl MeasurementModel for WheelVelocity {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::numdiff::{assert_dmatrix_close, numerical_jacobian_matrix};
     use crate::filter::state::ErrorVec;
+    use crate::math::numdiff::{assert_dmatrix_close, numerical_jacobian_matrix};
     use nalgebra::{DMatrix, Translation3, UnitQuaternion};
 
     fn model() -> (WheelVelocity, State) {
         let x = State {
             b_g: Vector3::new(1e-5, 2e-5, -1e-5),
             scale: 1.004,
-            ..State::new(Vector3::new(5.0, 6.0, 7.0), so3::exp(&Vector3::new(0.05, 0.2, 0.9)), Vector3::new(2.0, 2.2, 0.3))
+            ..State::new(
+                Vector3::new(5.0, 6.0, 7.0),
+                so3::exp(&Vector3::new(0.05, 0.2, 0.9)),
+                Vector3::new(2.0, 2.2, 0.3),
+            )
         };
         let m = WheelVelocity {
-            speed: WheelSpeed { t: 0, dt: 0.05, speed: 2.9, still: false, sigma: 0.01 },
+            speed: WheelSpeed {
+                t: 0,
+                dt: 0.05,
+                speed: 2.9,
+                still: false,
+                sigma: 0.01,
+            },
             omega_body: Vector3::new(0.01, -0.02, 0.3),
             accel_forward: 0.4,
             omega_ie: Vector3::new(0.0, 5.6e-5, 4.6e-5),
-            t_i_o: Isometry3::from_parts(Translation3::new(-0.8, 0.1, -0.6), UnitQuaternion::from_euler_angles(0.01, -0.02, 0.03)),
+            t_i_o: Isometry3::from_parts(
+                Translation3::new(-0.8, 0.1, -0.6),
+                UnitQuaternion::from_euler_angles(0.01, -0.02, 0.03),
+            ),
             nonholonomic_sigma: Some(0.02),
         };
         (m, x)
@@ -178,7 +219,10 @@ mod tests {
         let gyro = m.omega_body + x.b_g + x.nav.r.transpose() * m.omega_ie;
         let h_of = |d: &[f64]| {
             let xd = x.boxplus(&ErrorVec::from_column_slice(d));
-            let mut md = WheelVelocity { omega_body: gyro - xd.b_g - xd.nav.r.transpose() * m.omega_ie, ..clone(&m) };
+            let mut md = WheelVelocity {
+                omega_body: gyro - xd.b_g - xd.nav.r.transpose() * m.omega_ie,
+                ..clone(&m)
+            };
             md.nonholonomic_sigma = m.nonholonomic_sigma;
             // h = −r (z = 0 for the lateral rows; the forward row's z is absorbed, see `residual`).
             let (r, _) = md.residual(&xd);
@@ -186,11 +230,23 @@ mod tests {
         };
         let num = numerical_jacobian_matrix(&h_of, &[0.0; N], 1e-6);
         let (_, h) = m.residual(&x);
-        assert_dmatrix_close(&DMatrix::from_iterator(3, N, h.iter().cloned()), &num, 1e-7, "H_wheel");
+        assert_dmatrix_close(
+            &DMatrix::from_iterator(3, N, h.iter().cloned()),
+            &num,
+            1e-7,
+            "H_wheel",
+        );
     }
 
     fn clone(m: &WheelVelocity) -> WheelVelocity {
-        WheelVelocity { speed: m.speed, omega_body: m.omega_body, accel_forward: m.accel_forward, omega_ie: m.omega_ie, t_i_o: m.t_i_o, nonholonomic_sigma: m.nonholonomic_sigma }
+        WheelVelocity {
+            speed: m.speed,
+            omega_body: m.omega_body,
+            accel_forward: m.accel_forward,
+            omega_ie: m.omega_ie,
+            t_i_o: m.t_i_o,
+            nonholonomic_sigma: m.nonholonomic_sigma,
+        }
     }
 
     #[test]
@@ -198,13 +254,55 @@ mod tests {
         let cfg = WheelConfig::default();
         let mut odo = WheelOdometer::new(&cfg);
         let per_metre = cfg.pulses_per_revolution / (2.0 * std::f64::consts::PI * cfg.radius_m);
-        assert_eq!(odo.push(&WheelTicks { t: 0, left: 100, right: 100 }), Ok(None));
+        assert_eq!(
+            odo.push(&WheelTicks {
+                t: 0,
+                left: 100,
+                right: 100
+            }),
+            Ok(None)
+        );
         let n = (3.0 * 0.05 * per_metre).round() as i64;
-        let s = odo.push(&WheelTicks { t: 50_000_000, left: 100 + n, right: 100 + n }).unwrap().unwrap();
+        let s = odo
+            .push(&WheelTicks {
+                t: 50_000_000,
+                left: 100 + n,
+                right: 100 + n,
+            })
+            .unwrap()
+            .unwrap();
         assert!((s.speed - 3.0).abs() < 0.02 && !s.still);
-        assert_eq!(odo.push(&WheelTicks { t: 50_000_000, left: 0, right: 0 }), Err(TickRejection::OutOfOrder));
-        assert_eq!(odo.push(&WheelTicks { t: 100_000_000, left: 1_000_000_000, right: 0 }), Err(TickRejection::Jump));
-        assert_eq!(odo.push(&WheelTicks { t: 5_000_000_000, left: 0, right: 0 }), Err(TickRejection::Gap));
-        assert_eq!(odo.push(&WheelTicks { t: 5_050_000_000, left: i64::MIN, right: 0 }), Err(TickRejection::Jump));
+        assert_eq!(
+            odo.push(&WheelTicks {
+                t: 50_000_000,
+                left: 0,
+                right: 0
+            }),
+            Err(TickRejection::OutOfOrder)
+        );
+        assert_eq!(
+            odo.push(&WheelTicks {
+                t: 100_000_000,
+                left: 1_000_000_000,
+                right: 0
+            }),
+            Err(TickRejection::Jump)
+        );
+        assert_eq!(
+            odo.push(&WheelTicks {
+                t: 5_000_000_000,
+                left: 0,
+                right: 0
+            }),
+            Err(TickRejection::Gap)
+        );
+        assert_eq!(
+            odo.push(&WheelTicks {
+                t: 5_050_000_000,
+                left: i64::MIN,
+                right: 0
+            }),
+            Err(TickRejection::Jump)
+        );
     }
 }

@@ -65,7 +65,12 @@ pub struct ZeroVelocity {
 impl MeasurementModel for ZeroVelocity {
     fn accumulate(&mut self, x: &State, eq: &mut NormalEquations) -> bool {
         let mut h = SMatrix::<f64, 3, N>::zeros();
-        h.fixed_view_mut::<3, 3>(0, idx::V).copy_from(&Matrix3::identity());
-        eq.add(&(-x.nav.v), &h, &(Matrix3::identity() * (self.sigma * self.sigma)))
+        h.fixed_view_mut::<3, 3>(0, idx::V)
+            .copy_from(&Matrix3::identity());
+        eq.add(
+            &(-x.nav.v),
+            &h,
+            &(Matrix3::identity() * (self.sigma * self.sigma)),
+        )
     }
 }

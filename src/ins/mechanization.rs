@@ -44,7 +44,11 @@ pub struct Mechanization {
 
 impl Mechanization {
     pub fn new(frame: EnuFrame, earth_rate: bool) -> Self {
-        let omega_ie = if earth_rate { frame.earth_rate() } else { Vector3::zeros() };
+        let omega_ie = if earth_rate {
+            frame.earth_rate()
+        } else {
+            Vector3::zeros()
+        };
         Self { frame, omega_ie }
     }
 
@@ -65,13 +69,21 @@ impl Mechanization {
     /// Velocity increment of the specific force over `[0, h]` expressed in the frame of I at 0,
     /// relative to G's rotation: `∫₀ʰ exp([θ(τ)]×) f(τ) dτ` to second order in θ, with
     /// `θ(τ) = a τ + b τ²/2` (a = rate at 0, b = its slope) and `f(τ) = c + d τ`.
-    fn delta_v_body(a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>, d: &Vector3<f64>, h: f64) -> Vector3<f64> {
+    fn delta_v_body(
+        a: &Vector3<f64>,
+        b: &Vector3<f64>,
+        c: &Vector3<f64>,
+        d: &Vector3<f64>,
+        h: f64,
+    ) -> Vector3<f64> {
         let h2 = h * h;
         let h3 = h2 * h;
         let h4 = h3 * h;
         let first = c * h + d * (h2 / 2.0);
         // ∫ θ × f
-        let rot = a.cross(c) * (h2 / 2.0) + (a.cross(d) + b.cross(c) * 0.5) * (h3 / 3.0) + b.cross(d) * (h4 / 8.0);
+        let rot = a.cross(c) * (h2 / 2.0)
+            + (a.cross(d) + b.cross(c) * 0.5) * (h3 / 3.0)
+            + b.cross(d) * (h4 / 8.0);
         // ∫ ½ θ × (θ × f), leading term.
         let second = a.cross(&a.cross(c)) * (h3 / 6.0);
         first + rot + second
@@ -89,15 +101,17 @@ impl Mechanization {
         let h = u.dt;
         // Rates relative to G: the gyro sees ω_GI + Rᵀ ω_ie; the Earth's share is removed here
         // with R at the start of the interval (its change over dt is second order in ω_ie dt).
-        let earth_in_body = s.r.transpose() * self.omega_ie;
-        let a = u.w0 - earth_in_body;
-        let b = (u.w1 - u.w0) / h;
+        // R_k+1 = exp(−[ω_ie]× h) R_k exp(θ_gyro): the Earth turns under the body.
+        let b_gyro = (u.w1 - u.w0) / h;
+        let theta_gyro = Self::delta_theta(&u.w0, &b_gyro, h);
+        let r_next = so3::exp(&(-self.omega_ie * h)) * s.r * so3::exp(&theta_gyro);
+        // Rates relative to G at both ends (the gyro sees ω_GI + Rᵀ ω_ie; the Earth's share in
+        // body axes turns with the body, so it is removed with R at each end).
+        let a = u.w0 - s.r.transpose() * self.omega_ie;
+        let a1 = u.w1 - r_next.transpose() * self.omega_ie;
+        let b = (a1 - a) / h;
         let c = u.f0;
         let d = (u.f1 - u.f0) / h;
-
-        // R_k+1 = exp(−[ω_ie]× h) R_k exp(θ_gyro): the Earth turns under the body.
-        let theta_gyro = Self::delta_theta(&u.w0, &b, h);
-        let r_next = so3::exp(&(-self.omega_ie * h)) * s.r * so3::exp(&theta_gyro);
 
         let dv_full = s.r * Self::delta_v_body(&a, &b, &c, &d, h);
         let dv_half = s.r * Self::delta_v_body(&a, &b, &c, &d, h / 2.0);
@@ -111,7 +125,12 @@ impl Mechanization {
 
         let v_next = s.v + dv_full + accel_other * h;
         // Simpson on v(τ) = v0 + Δv_f(τ) + a_o τ: ∫ = v0 h + h/6 (4 Δv_f(h/2) + Δv_f(h)) + a_o h²/2.
-        let p_next = s.p + s.v * h + (dv_half * 4.0 + dv_full) * (h / 6.0) + accel_other * (h * h / 2.0);
-        NavState { p: p_next, r: so3::normalize(&r_next), v: v_next }
+        let p_next =
+            s.p + s.v * h + (dv_half * 4.0 + dv_full) * (h / 6.0) + accel_other * (h * h / 2.0);
+        NavState {
+            p: p_next,
+            r: so3::normalize(&r_next),
+            v: v_next,
+        }
     }
 }

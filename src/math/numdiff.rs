@@ -23,7 +23,11 @@ pub fn numerical_jacobian(f: &dyn Fn(&[f64]) -> Vec<f64>, x: &[f64], eps: f64) -
 }
 
 /// The same as a dynamic matrix.
-pub fn numerical_jacobian_matrix(f: &dyn Fn(&[f64]) -> Vec<f64>, x: &[f64], eps: f64) -> DMatrix<f64> {
+pub fn numerical_jacobian_matrix(
+    f: &dyn Fn(&[f64]) -> Vec<f64>,
+    x: &[f64],
+    eps: f64,
+) -> DMatrix<f64> {
     let m = f(x).len();
     DMatrix::from_row_slice(m, x.len(), &numerical_jacobian(f, x, eps))
 }
@@ -32,11 +36,17 @@ pub fn numerical_jacobian_matrix(f: &dyn Fn(&[f64]) -> Vec<f64>, x: &[f64], eps:
 pub fn assert_dmatrix_close(a: &DMatrix<f64>, b: &DMatrix<f64>, tol: f64, what: &str) {
     assert_eq!(a.shape(), b.shape(), "{what}: shapes differ");
     let diff = (a - b).abs().max();
-    assert!(diff <= tol, "{what}: max |difference| {diff:e} > {tol:e}\nanalytic {a:.6}\nnumeric {b:.6}");
+    assert!(
+        diff <= tol,
+        "{what}: max |difference| {diff:e} > {tol:e}\nanalytic {a:.6}\nnumeric {b:.6}"
+    );
 }
 
 /// 3×3 version of [`assert_dmatrix_close`].
 pub fn assert_matrix_close(a: &Matrix3<f64>, b: &Matrix3<f64>, tol: f64, what: &str) {
     let diff = (a - b).abs().max();
-    assert!(diff <= tol, "{what}: max |difference| {diff:e} > {tol:e}\nanalytic {a:.9}\nnumeric {b:.9}");
+    assert!(
+        diff <= tol,
+        "{what}: max |difference| {diff:e} > {tol:e}\nanalytic {a:.9}\nnumeric {b:.9}"
+    );
 }

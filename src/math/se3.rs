@@ -7,7 +7,10 @@ use super::so3;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
 fn split(xi: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    (xi.fixed_rows::<3>(0).into_owned(), xi.fixed_rows::<3>(3).into_owned())
+    (
+        xi.fixed_rows::<3>(0).into_owned(),
+        xi.fixed_rows::<3>(3).into_owned(),
+    )
 }
 
 /// Exp: `ξ = [ρ; φ]` → pose.
@@ -86,7 +89,12 @@ pub fn right_jacobian(xi: &Vector6<f64>) -> Matrix6<f64> {
 pub fn left_jacobian_inv(xi: &Vector6<f64>) -> Matrix6<f64> {
     let (rho, phi) = split(xi);
     let ji = so3::left_jacobian_inv(&phi);
-    block(&ji, &(-ji * q_block(&rho, &phi) * ji), &Matrix3::zeros(), &ji)
+    block(
+        &ji,
+        &(-ji * q_block(&rho, &phi) * ji),
+        &Matrix3::zeros(),
+        &ji,
+    )
 }
 
 /// `J_r(ξ)⁻¹ = J_l(−ξ)⁻¹`.
@@ -110,7 +118,16 @@ mod tests {
         let rho = Vector3::new(1.5, -0.7, 2.0);
         let axis = Vector3::new(-0.2, 0.9, 0.4).normalize();
         let mut v = Vec::new();
-        for theta in [0.0, 1e-11, 1e-6, 0.0999, 0.1001, 0.5, 2.0, std::f64::consts::PI - 1e-3] {
+        for theta in [
+            0.0,
+            1e-11,
+            1e-6,
+            0.0999,
+            0.1001,
+            0.5,
+            2.0,
+            std::f64::consts::PI - 1e-3,
+        ] {
             let mut xi = Vector6::zeros();
             xi.fixed_rows_mut::<3>(0).copy_from(&rho);
             xi.fixed_rows_mut::<3>(3).copy_from(&(axis * theta));
@@ -140,7 +157,14 @@ mod tests {
         let xi = Vector6::new(1.0, 2.0, 3.0, 0.0, 0.0, 0.0);
         assert!((exp(&xi).translation.vector - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-15);
         // A rotation of π/2 about z applied to ρ = (1,0,0) moves along an arc: t = J_l ρ = (2/π, 2/π, 0).
-        let xi = Vector6::new(std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, std::f64::consts::FRAC_PI_2);
+        let xi = Vector6::new(
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+        );
         let t = exp(&xi).translation.vector;
         assert!((t - Vector3::new(1.0, 1.0, 0.0)).norm() < 1e-12, "{t:?}");
     }
@@ -149,9 +173,25 @@ mod tests {
     fn jacobians_match_finite_differences() {
         for xi in hard_twists() {
             let x0 = exp(&xi);
-            let num_l = numerical_jacobian_matrix(&|d: &[f64]| log(&(exp(&(xi + v6(d))) * x0.inverse())).as_slice().to_vec(), &[0.0; 6], 1e-6);
+            let num_l = numerical_jacobian_matrix(
+                &|d: &[f64]| {
+                    log(&(exp(&(xi + v6(d))) * x0.inverse()))
+                        .as_slice()
+                        .to_vec()
+                },
+                &[0.0; 6],
+                1e-6,
+            );
             assert_dmatrix_close(&to_dm(&left_jacobian(&xi)), &num_l, 1e-7, "SE3 J_l");
-            let num_r = numerical_jacobian_matrix(&|d: &[f64]| log(&(x0.inverse() * exp(&(xi + v6(d))))).as_slice().to_vec(), &[0.0; 6], 1e-6);
+            let num_r = numerical_jacobian_matrix(
+                &|d: &[f64]| {
+                    log(&(x0.inverse() * exp(&(xi + v6(d)))))
+                        .as_slice()
+                        .to_vec()
+                },
+                &[0.0; 6],
+                1e-6,
+            );
             assert_dmatrix_close(&to_dm(&right_jacobian(&xi)), &num_r, 1e-7, "SE3 J_r");
             let id = left_jacobian(&xi) * left_jacobian_inv(&xi);
             assert!((id - Matrix6::identity()).norm() < 1e-10);
@@ -164,7 +204,11 @@ mod tests {
     fn adjoint_matches_finite_differences() {
         for xi in hard_twists() {
             let t = exp(&xi);
-            let num = numerical_jacobian_matrix(&|d: &[f64]| log(&(t * exp(&v6(d)) * t.inverse())).as_slice().to_vec(), &[0.0; 6], 1e-6);
+            let num = numerical_jacobian_matrix(
+                &|d: &[f64]| log(&(t * exp(&v6(d)) * t.inverse())).as_slice().to_vec(),
+                &[0.0; 6],
+                1e-6,
+            );
             assert_dmatrix_close(&to_dm(&adjoint(&t)), &num, 1e-7, "Ad");
         }
     }

@@ -37,7 +37,11 @@ fn rodrigues_coefficients(theta2: f64) -> (f64, f64, f64) {
     } else {
         let theta = theta2.sqrt();
         let (s, c) = theta.sin_cos();
-        (s / theta, (1.0 - c) / theta2, (theta - s) / (theta2 * theta))
+        (
+            s / theta,
+            (1.0 - c) / theta2,
+            (theta - s) / (theta2 * theta),
+        )
     }
 }
 
@@ -132,7 +136,9 @@ pub fn left_jacobian_inv(w: &Vector3<f64>) -> Matrix3<f64> {
 
 /// Re-orthonormalise a rotation matrix that accumulated rounding (via its quaternion).
 pub fn normalize(r: &Matrix3<f64>) -> Matrix3<f64> {
-    UnitQuaternion::from_matrix(r).to_rotation_matrix().into_inner()
+    UnitQuaternion::from_matrix(r)
+        .to_rotation_matrix()
+        .into_inner()
 }
 
 #[cfg(test)]
@@ -145,7 +151,17 @@ mod tests {
     pub(crate) fn hard_rotation_vectors() -> Vec<Vector3<f64>> {
         let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
         let mut v = vec![Vector3::zeros()];
-        for theta in [1e-11, 1e-7, 1e-4 * 0.999, 1e-4 * 1.001, 0.1, 1.0, 3.0, std::f64::consts::PI - 1e-6, std::f64::consts::PI] {
+        for theta in [
+            1e-11,
+            1e-7,
+            1e-4 * 0.999,
+            1e-4 * 1.001,
+            0.1,
+            1.0,
+            3.0,
+            std::f64::consts::PI - 1e-6,
+            std::f64::consts::PI,
+        ] {
             v.push(axis * theta);
         }
         v.push(Vector3::new(std::f64::consts::PI, 0.0, 0.0));
@@ -153,10 +169,20 @@ mod tests {
     }
 
     fn rotvec() -> impl Strategy<Value = Vector3<f64>> {
-        (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0, 0.0f64..std::f64::consts::PI).prop_map(|(x, y, z, t)| {
-            let v = Vector3::new(x, y, z);
-            if v.norm() < 1e-6 { Vector3::zeros() } else { v.normalize() * t }
-        })
+        (
+            -1.0f64..1.0,
+            -1.0f64..1.0,
+            -1.0f64..1.0,
+            0.0f64..std::f64::consts::PI,
+        )
+            .prop_map(|(x, y, z, t)| {
+                let v = Vector3::new(x, y, z);
+                if v.norm() < 1e-6 {
+                    Vector3::zeros()
+                } else {
+                    v.normalize() * t
+                }
+            })
     }
 
     #[test]
@@ -168,7 +194,8 @@ mod tests {
             assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-14);
             let back = log(&r);
             // At θ = π, w and −w are the same rotation.
-            let ok = (back - w).norm() < 1e-9 || (w.norm() > 3.14 && (back + w).norm() < 1e-9);
+            let ok = (back - w).norm() < 1e-9
+                || (w.norm() > std::f64::consts::PI - 1e-3 && (back + w).norm() < 1e-9);
             assert!(ok, "log(exp({w:?})) = {back:?}");
             assert!((exp_quat(&w).to_rotation_matrix().into_inner() - r).norm() < 1e-14);
         }
@@ -199,18 +226,46 @@ mod tests {
             }
             // J_r: δ ↦ Log(Exp(w)ᵀ Exp(w + δ)).
             let r0 = exp(&w);
-            let j = numerical_jacobian(&|d: &[f64]| {
-                let dw = Vector3::new(d[0], d[1], d[2]);
-                log(&(r0.transpose() * exp(&(w + dw)))).as_slice().to_vec()
-            }, &[0.0; 3], 1e-6);
-            assert_matrix_close(&right_jacobian(&w), &Matrix3::from_row_slice(&j), 1e-8, "J_r");
-            let j = numerical_jacobian(&|d: &[f64]| {
-                let dw = Vector3::new(d[0], d[1], d[2]);
-                log(&(exp(&(w + dw)) * r0.transpose())).as_slice().to_vec()
-            }, &[0.0; 3], 1e-6);
-            assert_matrix_close(&left_jacobian(&w), &Matrix3::from_row_slice(&j), 1e-8, "J_l");
-            assert_matrix_close(&(right_jacobian(&w) * right_jacobian_inv(&w)), &Matrix3::identity(), 1e-12, "J_r J_r⁻¹");
-            assert_matrix_close(&(left_jacobian(&w) * left_jacobian_inv(&w)), &Matrix3::identity(), 1e-12, "J_l J_l⁻¹");
+            let j = numerical_jacobian(
+                &|d: &[f64]| {
+                    let dw = Vector3::new(d[0], d[1], d[2]);
+                    log(&(r0.transpose() * exp(&(w + dw)))).as_slice().to_vec()
+                },
+                &[0.0; 3],
+                1e-6,
+            );
+            assert_matrix_close(
+                &right_jacobian(&w),
+                &Matrix3::from_row_slice(&j),
+                1e-8,
+                "J_r",
+            );
+            let j = numerical_jacobian(
+                &|d: &[f64]| {
+                    let dw = Vector3::new(d[0], d[1], d[2]);
+                    log(&(exp(&(w + dw)) * r0.transpose())).as_slice().to_vec()
+                },
+                &[0.0; 3],
+                1e-6,
+            );
+            assert_matrix_close(
+                &left_jacobian(&w),
+                &Matrix3::from_row_slice(&j),
+                1e-8,
+                "J_l",
+            );
+            assert_matrix_close(
+                &(right_jacobian(&w) * right_jacobian_inv(&w)),
+                &Matrix3::identity(),
+                1e-12,
+                "J_r J_r⁻¹",
+            );
+            assert_matrix_close(
+                &(left_jacobian(&w) * left_jacobian_inv(&w)),
+                &Matrix3::identity(),
+                1e-12,
+                "J_l J_l⁻¹",
+            );
         }
     }
 

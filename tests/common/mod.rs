@@ -1,0 +1,47 @@
+//! Helpers shared by the frontend tests: simulate a scenario without LiDAR, replay it, evaluate.
+#![allow(dead_code)]
+
+use minenav::eval::{Evaluation, Trajectory, evaluate, read_tum};
+use minenav::replay::{ReplayArgs, run};
+use minenav::sim::{Scenario, SimOptions, simulate};
+use std::path::Path;
+
+/// Simulates `scenario` (IMU, wheels, UWB, GNSS, truth; no LiDAR) into `dir`.
+pub fn simulate_no_lidar(scenario: &Scenario, dir: &Path) {
+    simulate(
+        scenario,
+        dir,
+        &SimOptions {
+            no_lidar: true,
+            progress: false,
+        },
+    )
+    .expect("simulation runs");
+}
+
+/// Replays `dir/sensors.mcap` with `dir/config.toml` into `dir/<name>`, disabling `disable`.
+pub fn replay(dir: &Path, name: &str, disable: &[&str]) -> Trajectory {
+    let out = dir.join(name);
+    run(&ReplayArgs {
+        log: dir.join("sensors.mcap"),
+        config: dir.join("config.toml"),
+        output: out.clone(),
+        disable: disable.iter().map(|s| s.to_string()).collect(),
+        quiet: true,
+    })
+    .expect("replay runs");
+    read_tum(out.join("trajectory.tum")).expect("trajectory readable")
+}
+
+pub fn truth(dir: &Path) -> Trajectory {
+    read_tum(dir.join("truth.tum")).expect("truth readable")
+}
+
+pub fn eval(truth: &Trajectory, est: &Trajectory) -> Evaluation {
+    evaluate(truth, est, 0.005).expect("evaluation")
+}
+
+pub fn summary(dir: &Path, name: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join(name).join("summary.json")).expect("summary");
+    serde_json::from_str(&text).expect("summary json")
+}
