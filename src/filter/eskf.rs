@@ -394,4 +394,26 @@ mod tests {
         // Terms of order ω² f dt³ are left out of F (≈ 3e-7 here).
         assert_dmatrix_close(&a, &num, 1e-6, "F");
     }
+
+    struct Poison;
+    impl MeasurementModel for Poison {
+        fn accumulate(&mut self, _x: &State, eq: &mut NormalEquations) -> bool {
+            let h = SMatrix::<f64, 1, N>::from_fn(|_, c| if c == idx::V { 1.0 } else { 0.0 });
+            eq.add(
+                &SMatrix::<f64, 1, 1>::new(f64::NAN),
+                &h,
+                &SMatrix::<f64, 1, 1>::new(1.0),
+            )
+        }
+    }
+
+    #[test]
+    fn a_diverging_update_resets_to_the_last_good_state() {
+        let mut eskf = filter();
+        let before = eskf.x;
+        assert_eq!(eskf.update(&mut Poison, 3, None), UpdateOutcome::Failed);
+        assert_eq!(eskf.resets(), 1);
+        assert!(eskf.healthy());
+        assert_eq!(eskf.x, before);
+    }
 }
