@@ -12,6 +12,20 @@
 use crate::earth::EnuFrame;
 use crate::math::so3;
 use nalgebra::{Matrix3, Vector3};
+use std::cell::Cell;
+
+/// Gravity is re-evaluated exactly (geodetic conversion, Somigliana) when the vehicle has moved
+/// this far from the last evaluation; in between it is extrapolated with the gradient measured
+/// there. The second-order remainder is |Δp|² γ / R² ≈ 2.4e-11 m/s² at 10 m.
+const GRAVITY_REFRESH_M: f64 = 10.0;
+
+/// g at a point and its gradient ∂g/∂p there.
+#[derive(Clone, Copy, Debug)]
+struct GravityCache {
+    p: Vector3<f64>,
+    g: Vector3<f64>,
+    gradient: Matrix3<f64>,
+}
 
 /// Nominal navigation state of I in G.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,6 +54,7 @@ pub struct Mechanization {
     frame: EnuFrame,
     /// ω_ie^G, or zero with Earth-rate compensation disabled (ablation).
     omega_ie: Vector3<f64>,
+    gravity_cache: Cell<Option<GravityCache>>,
 }
 
 impl Mechanization {
@@ -49,7 +64,11 @@ impl Mechanization {
         } else {
             Vector3::zeros()
         };
-        Self { frame, omega_ie }
+        Self {
+            frame,
+            omega_ie,
+            gravity_cache: Cell::new(None),
+        }
     }
 
     pub fn frame(&self) -> &EnuFrame {
@@ -61,9 +80,34 @@ impl Mechanization {
         self.omega_ie
     }
 
-    /// Gravity at `p` in G.
+    /// Gravity at `p` in G: exact at the cache point, extrapolated with the gradient within
+    /// `GRAVITY_REFRESH_M` of it.
     pub fn gravity(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.frame.gravity(p)
+        let cache = match self.gravity_cache.get() {
+            Some(c) if (p - c.p).norm_squared() < GRAVITY_REFRESH_M * GRAVITY_REFRESH_M => c,
+            _ => {
+                let c = self.evaluate_gravity(p);
+                self.gravity_cache.set(Some(c));
+                c
+            }
+        };
+        cache.g + cache.gradient * (p - cache.p)
+    }
+
+    fn evaluate_gravity(&self, p: &Vector3<f64>) -> GravityCache {
+        let step = 1.0;
+        let mut gradient = Matrix3::zeros();
+        for axis in 0..3 {
+            let mut d = Vector3::zeros();
+            d[axis] = step;
+            let diff = (self.frame.gravity(&(p + d)) - self.frame.gravity(&(p - d))) / (2.0 * step);
+            gradient.set_column(axis, &diff);
+        }
+        GravityCache {
+            p: *p,
+            g: self.frame.gravity(p),
+            gradient,
+        }
     }
 
     /// Velocity increment of the specific force over `[0, h]` expressed in the frame of I at 0,

@@ -134,6 +134,13 @@ pub fn left_jacobian_inv(w: &Vector3<f64>) -> Matrix3<f64> {
     right_jacobian_inv(&-w)
 }
 
+/// One Newton step towards the nearest rotation, `R (3I − RᵀR) / 2`: removes the rounding a
+/// product of rotations accumulates (quadratic convergence; no trigonometry, no iteration).
+#[inline]
+pub fn reorthonormalize(r: &Matrix3<f64>) -> Matrix3<f64> {
+    r * (Matrix3::identity() * 3.0 - r.transpose() * r) * 0.5
+}
+
 /// Re-orthonormalise a rotation matrix that accumulated rounding (via its quaternion).
 pub fn normalize(r: &Matrix3<f64>) -> Matrix3<f64> {
     UnitQuaternion::from_matrix(r)
