@@ -163,11 +163,20 @@ impl Eskf {
         };
         let f_mat = self.transition(&inc);
         self.x.nav = self.mech.propagate(&self.x.nav, &inc);
-        self.p = f_mat * self.p * f_mat.transpose();
+        // F P Fᵀ where only the first 9 rows of F (position, attitude, velocity) differ from
+        // the identity: 45 % of the dense product's work.
+        let f_top = f_mat.fixed_rows::<9>(0);
+        let mut fp = self.p;
+        fp.fixed_rows_mut::<9>(0).copy_from(&(f_top * self.p));
+        let mut next = fp;
+        next.fixed_columns_mut::<9>(0)
+            .copy_from(&(fp * f_top.transpose()));
+        self.p = next;
         self.add_process_noise(dt);
     }
 
-    /// Error-state transition over one interval, linearised at the state before it.
+    /// Error-state transition over one interval, linearised at the state before it. Rows 9..16
+    /// (biases, scale factor) are the identity; `propagate` relies on that.
     pub fn transition(&self, u: &ImuIncrement) -> Cov {
         let h = u.dt;
         let w = (u.w0 + u.w1) * 0.5;
@@ -415,5 +424,50 @@ mod tests {
         assert_eq!(eskf.resets(), 1);
         assert!(eskf.healthy());
         assert_eq!(eskf.x, before);
+    }
+
+    #[test]
+    fn block_covariance_propagation_equals_the_dense_product() {
+        let mut eskf = filter();
+        let mut p = Cov::identity() * 1e-4;
+        for i in 0..N {
+            for j in 0..N {
+                p[(i, j)] += 1e-6 * ((i * 7 + j * 3) % 5) as f64 * if i == j { 1.0 } else { 0.1 };
+            }
+        }
+        p = (p + p.transpose()) * 0.5;
+        eskf.p = p;
+        let s0 = ImuSample {
+            t: 0,
+            gyro: Vector3::new(0.02, -0.01, 0.4),
+            accel: Vector3::new(0.5, 0.3, 9.9),
+        };
+        let s1 = ImuSample {
+            t: 10_000_000,
+            gyro: Vector3::new(0.03, -0.02, 0.38),
+            accel: Vector3::new(0.45, 0.35, 9.85),
+        };
+        let inc = ImuIncrement {
+            dt: 0.01,
+            w0: s0.gyro - eskf.x.b_g,
+            w1: s1.gyro - eskf.x.b_g,
+            f0: s0.accel - eskf.x.b_a,
+            f1: s1.accel - eskf.x.b_a,
+        };
+        let f = eskf.transition(&inc);
+        let mut dense = f * p * f.transpose();
+        let noise_only = {
+            let mut e = filter();
+            e.p = Cov::zeros();
+            e.add_process_noise(0.01);
+            e.p
+        };
+        dense += noise_only;
+        eskf.propagate(&s0, &s1);
+        assert!(
+            (eskf.p - dense).amax() < 1e-18,
+            "{}",
+            (eskf.p - dense).amax()
+        );
     }
 }
