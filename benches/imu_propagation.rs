@@ -31,6 +31,9 @@ fn propagation(c: &mut Criterion) {
         b.iter(|| {
             let (s0, s1) = (sample(k), sample(k + 1));
             k += 1;
+            // Keep the vehicle where a vehicle is: millions of iterations of a constant input
+            // would otherwise accelerate it to orbital speeds (covariance keeps evolving).
+            eskf.x = x;
             eskf.propagate(black_box(&s0), black_box(&s1));
         })
     });
@@ -42,11 +45,9 @@ fn propagation(c: &mut Criterion) {
             f0: Vector3::new(0.2, 0.05, 9.81),
             f1: Vector3::new(0.21, 0.04, 9.8),
         };
-        let mut s = x.nav;
+        let s = x.nav;
         let mech = eskf.mechanization().clone();
-        b.iter(|| {
-            s = mech.propagate(black_box(&s), black_box(&inc));
-        })
+        b.iter(|| mech.propagate(black_box(&s), black_box(&inc)))
     });
 }
 
