@@ -104,6 +104,9 @@ pub struct WheelConfig {
     pub scale_factor_random_walk: f64,
     /// χ² gate on the 3-dof wheel residual (16.27 = 99.9 %).
     pub gate_chi2: f64,
+    /// After this long of uninterrupted gate rejections the filter, not the wheels, is taken to
+    /// be wrong: its covariance is inflated and the wheel speed used again, s.
+    pub gate_recovery_s: f64,
     /// Translation of O in I (`T_I_O`), m.
     #[serde(rename = "extrinsic_T")]
     pub extrinsic_t: [f64; 3],
@@ -125,6 +128,7 @@ impl Default for WheelConfig {
             scale_factor_sigma: 0.01,
             scale_factor_random_walk: 1e-5,
             gate_chi2: 16.27,
+            gate_recovery_s: 3.0,
             extrinsic_t: [0.0; 3],
             extrinsic_r: IDENTITY9,
         }
@@ -502,6 +506,7 @@ impl Config {
             ("nonholonomic_sigma_mps", w.nonholonomic_sigma_mps),
             ("scale_factor_sigma", w.scale_factor_sigma),
             ("gate_chi2", w.gate_chi2),
+            ("gate_recovery_s", w.gate_recovery_s),
         ] {
             check(
                 positive(v),

@@ -39,6 +39,9 @@ pub struct Counters {
     pub imu_gaps_bridged: u64,
     pub wheel_updates: u64,
     pub wheel_rejected_gate: u64,
+    /// Times the gate rejected the wheels for longer than `wheel.gate_recovery_s` and the
+    /// filter's covariance was inflated instead.
+    pub wheel_gate_recoveries: u64,
     pub wheel_rejected_jump: u64,
     pub wheel_rejected_gap: u64,
     pub wheel_out_of_order: u64,
@@ -69,6 +72,8 @@ pub struct Estimator {
     detector: ZeroVelocityDetector,
     t_i_o: Isometry3<f64>,
     last_zupt: TimeNs,
+    /// Start of the current run of gate rejections of the wheel speed.
+    wheel_rejected_since: Option<TimeNs>,
     counters: Counters,
     /// Kinds of bad input already logged (log once, count always).
     logged: u32,
@@ -80,6 +85,7 @@ const LOG_GAP: u32 = 4;
 const LOG_SLIP: u32 = 8;
 const LOG_JUMP: u32 = 16;
 const LOG_MOVED: u32 = 32;
+const LOG_RECOVERY: u32 = 64;
 
 /// ZUPT at most this often while stopped: the updates are strongly correlated at IMU rate.
 const ZUPT_PERIOD_NS: i64 = 100_000_000;
@@ -107,6 +113,7 @@ impl Estimator {
                 cfg.filter.zupt_accel_threshold,
             ),
             last_zupt: i64::MIN,
+            wheel_rejected_since: None,
             counters: Counters::default(),
             logged: 0,
             cfg: cfg.clone(),
@@ -414,18 +421,37 @@ impl Estimator {
                 .nonholonomic
                 .then_some(self.cfg.wheel.nonholonomic_sigma_mps),
         };
-        match f.update(
-            &mut model,
-            self.cfg.filter.max_iteration,
-            Some(self.cfg.wheel.gate_chi2),
-        ) {
-            UpdateOutcome::Accepted { .. } => self.counters.wheel_updates += 1,
+        let gate = self.cfg.wheel.gate_chi2;
+        let max_iter = self.cfg.filter.max_iteration;
+        match f.update(&mut model, max_iter, Some(gate)) {
+            UpdateOutcome::Accepted { .. } => {
+                self.counters.wheel_updates += 1;
+                self.wheel_rejected_since = None;
+            }
             UpdateOutcome::Rejected { chi2 } => {
                 self.counters.wheel_rejected_gate += 1;
-                self.log_once(
-                    LOG_SLIP,
-                    &format!("wheel speed rejected by the χ² gate ({chi2:.1}): slip?"),
+                let since = *self.wheel_rejected_since.get_or_insert(speed.t);
+                if (speed.t - since) as f64 * 1e-9 < self.cfg.wheel.gate_recovery_s {
+                    self.log_once(
+                        LOG_SLIP,
+                        &format!("wheel speed rejected by the χ² gate ({chi2:.1}): slip?"),
+                    );
+                    return;
+                }
+                // Rejected for longer than any slip lasts: the filter is overconfident, not the
+                // wheels wrong. Inflate its covariance to make the innovation consistent.
+                f.inflate(chi2 / gate);
+                if let UpdateOutcome::Accepted { .. } = f.update(&mut model, max_iter, None) {
+                    self.counters.wheel_updates += 1;
+                }
+                self.counters.wheel_gate_recoveries += 1;
+                self.wheel_rejected_since = None;
+                let msg = format!(
+                    "wheel speed rejected for over {} s: filter covariance inflated ×{:.1}",
+                    self.cfg.wheel.gate_recovery_s,
+                    chi2 / gate
                 );
+                self.log_once(LOG_RECOVERY, &msg);
             }
             UpdateOutcome::Failed => self.counters.wheel_failed += 1,
         }

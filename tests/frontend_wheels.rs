@@ -37,6 +37,11 @@ fn ins_and_wheels_on_roadway_500m_and_the_earth_rate_ablation() {
     );
     let s = common::summary(dir.path(), "full");
     assert_eq!(s["counters"]["filter_resets"], 0);
+    assert_eq!(s["counters"]["wheel_gate_recoveries"], 0);
+    // Without the compensation the filter grows overconfident, the gate rejects the wheels for
+    // seconds at a time, and the lock-out recovery has to step in.
+    let s = common::summary(dir.path(), "no-earth");
+    assert!(s["counters"]["wheel_gate_recoveries"].as_u64().unwrap() >= 1);
     assert!(s["counters"]["wheel_updates"].as_u64().unwrap() > 1000);
 }
 

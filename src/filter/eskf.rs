@@ -306,6 +306,13 @@ impl Eskf {
         UpdateOutcome::Accepted { chi2, iterations }
     }
 
+    /// Scales the covariance by `factor` (≥ 1): the filter admits it was overconfident.
+    pub fn inflate(&mut self, factor: f64) {
+        if factor.is_finite() && factor > 1.0 {
+            self.p *= factor;
+        }
+    }
+
     /// Finite state and a covariance with a positive, finite diagonal.
     pub fn healthy(&self) -> bool {
         self.x.is_finite() && (0..N).all(|i| self.p[(i, i)].is_finite() && self.p[(i, i)] > 0.0)
