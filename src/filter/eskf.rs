@@ -22,9 +22,6 @@ use crate::math::so3;
 use crate::sensors::ImuSample;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
-/// Mean Earth radius used for the gravity gradient only.
-const EARTH_RADIUS: f64 = 6_371_000.0;
-
 /// Continuous-time noise densities (σ per √Hz).
 #[derive(Clone, Copy, Debug)]
 pub struct ProcessNoise {
@@ -191,7 +188,7 @@ impl Eskf {
         let mut set = |row: usize, col: usize, b: &Matrix3<f64>| {
             m.fixed_view_mut::<3, 3>(row, col).copy_from(b)
         };
-        let g_grad = self.gravity_gradient();
+        let g_grad = self.mech.gravity_gradient(&self.x.nav.p);
         let i3 = Matrix3::identity();
         // Position rows.
         set(idx::P, idx::V, &(i3 * h));
@@ -212,12 +209,6 @@ impl Eskf {
         set(idx::V, idx::BA, &(-r * rot_integral));
         set(idx::V, idx::BG, &(rf * (h * h / 2.0)));
         m
-    }
-
-    /// ∂g/∂p of the normal gravity field near the surface: −γ/R horizontally, +2γ/R vertically.
-    fn gravity_gradient(&self) -> Matrix3<f64> {
-        let gamma = 9.8;
-        Matrix3::from_diagonal(&Vector3::new(-gamma, -gamma, 2.0 * gamma)) / EARTH_RADIUS
     }
 
     fn add_process_noise(&mut self, dt: f64) {

@@ -94,6 +94,15 @@ impl Mechanization {
         cache.g + cache.gradient * (p - cache.p)
     }
 
+    /// ∂g/∂p near `p`, as measured at the gravity cache point (the error state's transition
+    /// uses it).
+    pub fn gravity_gradient(&self, p: &Vector3<f64>) -> Matrix3<f64> {
+        self.gravity(p);
+        self.gravity_cache
+            .get()
+            .map_or_else(Matrix3::zeros, |c| c.gradient)
+    }
+
     fn evaluate_gravity(&self, p: &Vector3<f64>) -> GravityCache {
         let step = 1.0;
         let mut gradient = Matrix3::zeros();
@@ -143,8 +152,6 @@ impl Mechanization {
     /// Propagates `s` over one interval. No heap allocation.
     pub fn propagate(&self, s: &NavState, u: &ImuIncrement) -> NavState {
         let h = u.dt;
-        // Rates relative to G: the gyro sees ω_GI + Rᵀ ω_ie; the Earth's share is removed here
-        // with R at the start of the interval (its change over dt is second order in ω_ie dt).
         // R_k+1 = exp(−[ω_ie]× h) R_k exp(θ_gyro): the Earth turns under the body.
         let b_gyro = (u.w1 - u.w0) / h;
         let theta_gyro = Self::delta_theta(&u.w0, &b_gyro, h);
@@ -173,7 +180,7 @@ impl Mechanization {
             s.p + s.v * h + (dv_half * 4.0 + dv_full) * (h / 6.0) + accel_other * (h * h / 2.0);
         NavState {
             p: p_next,
-            r: so3::normalize(&r_next),
+            r: so3::reorthonormalize(&r_next),
             v: v_next,
         }
     }

@@ -141,13 +141,6 @@ pub fn reorthonormalize(r: &Matrix3<f64>) -> Matrix3<f64> {
     r * (Matrix3::identity() * 3.0 - r.transpose() * r) * 0.5
 }
 
-/// Re-orthonormalise a rotation matrix that accumulated rounding (via its quaternion).
-pub fn normalize(r: &Matrix3<f64>) -> Matrix3<f64> {
-    UnitQuaternion::from_matrix(r)
-        .to_rotation_matrix()
-        .into_inner()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
