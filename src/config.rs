@@ -32,6 +32,8 @@ pub struct Config {
     pub gnss: GnssConfig,
     #[serde(default)]
     pub enable: EnableConfig,
+    #[serde(default)]
+    pub target_detection: crate::targets::DetectorConfig,
     #[serde(default, rename = "lidar", skip_serializing_if = "Vec::is_empty")]
     pub lidars: Vec<LidarConfig>,
     #[serde(default, rename = "target", skip_serializing_if = "Vec::is_empty")]
@@ -146,6 +148,8 @@ pub enum PositionSource {
     Configured,
     /// The mean of the GNSS fixes during the static period.
     Gnss,
+    /// The spheres seen during the static period, identified by the tags heard.
+    Target,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -561,6 +565,35 @@ impl Config {
                 "must be a positive number".into(),
             );
         }
+        let td = &self.target_detection;
+        for (k, v) in [
+            ("cluster_distance_m", td.cluster_distance_m),
+            ("range_sigma_m", td.range_sigma_m),
+            ("radius_tolerance", td.radius_tolerance),
+            ("max_range_m", td.max_range_m),
+            ("association_gate_m", td.association_gate_m),
+        ] {
+            check(
+                positive(v),
+                vec![Key("target_detection"), Key(k)],
+                "must be a positive number".into(),
+            );
+        }
+        check(
+            td.survey_sigma_m.is_finite() && td.survey_sigma_m >= 0.0,
+            vec![Key("target_detection"), Key("survey_sigma_m")],
+            "must be a number ≥ 0".into(),
+        );
+        check(
+            td.min_intensity.is_finite(),
+            vec![Key("target_detection"), Key("min_intensity")],
+            "must be a finite number".into(),
+        );
+        check(
+            td.min_points >= 4,
+            vec![Key("target_detection"), Key("min_points")],
+            "must be at least 4 (a sphere centre has 3 unknowns)".into(),
+        );
         check(
             (-1..=2).contains(&self.gnss.min_status),
             vec![Key("gnss"), Key("min_status")],

@@ -14,7 +14,11 @@ use crate::filter::wheel::{TickRejection, WheelOdometer, WheelVelocity};
 use crate::filter::zupt::{ZeroVelocity, ZeroVelocityDetector};
 use crate::filter::{Cov, Eskf, ProcessNoise, State, UpdateOutcome, idx};
 use crate::ins::Mechanization;
-use crate::sensors::{GnssFix, ImuSample, Measurement, TimeNs, WheelTicks};
+use crate::sensors::{
+    GnssFix, ImuSample, LidarScan, Measurement, TargetBeacon, TimeNs, WheelTicks,
+};
+use crate::targets::start::{SightingAccumulator, StartFix, Tag, start_from_targets};
+use crate::targets::{DetectorRejections, detect};
 use anyhow::Result;
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
@@ -51,7 +55,32 @@ pub struct Counters {
     pub gnss_fixes_used: u64,
     pub gnss_fixes_ignored: u64,
     pub lidar_scans_unused: u64,
+    /// Scans from a LiDAR the config does not list.
+    pub lidar_unknown_sensor: u64,
     pub beacons_unused: u64,
+    /// Beacons whose broadcast position disagrees with the configured survey by more than
+    /// `target_detection.association_gate_m` (the survey is used).
+    pub beacon_survey_mismatch: u64,
+    /// Beacons with a non-finite position.
+    pub beacon_invalid: u64,
+    /// Spheres detected in the scans of the static period.
+    pub target_detections: u64,
+    /// Bright clusters the detector did not take as targets, by reason.
+    pub target_rejections: DetectorRejections,
+}
+
+/// Where the start position came from (replay's summary.json).
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct StartReport {
+    /// "configured", "gnss" or "target".
+    pub source: String,
+    pub position_m: [f64; 3],
+    /// 1σ per axis, m.
+    pub sigma_m: [f64; 3],
+    /// Targets used (source "target").
+    pub target_ids: Vec<u32>,
+    /// Why the configured source could not be used, if it could not.
+    pub fallback: Option<String>,
 }
 
 enum Phase {
@@ -59,8 +88,25 @@ enum Phase {
         acc: StaticAccumulator,
         buffer: Vec<ImuSample>,
         gnss: Vec<Vector3<f64>>,
+        /// Spheres seen, in I (position source "target").
+        sightings: SightingAccumulator,
+        /// Tags heard, latest position per id, in G.
+        tags: Vec<Tag>,
     },
     Navigating(Box<Eskf>),
+}
+
+impl Phase {
+    fn aligning(capacity: usize) -> Phase {
+        Phase::Aligning {
+            acc: StaticAccumulator::default(),
+            buffer: Vec::with_capacity(capacity),
+            gnss: Vec::new(),
+            // Detections of one sphere in a standing vehicle's scans agree to centimetres.
+            sightings: SightingAccumulator::new(0.2),
+            tags: Vec::new(),
+        }
+    }
 }
 
 pub struct Estimator {
@@ -75,6 +121,9 @@ pub struct Estimator {
     /// Start of the current run of gate rejections of the wheel speed.
     wheel_rejected_since: Option<TimeNs>,
     counters: Counters,
+    start: Option<StartReport>,
+    /// Radius the detector fits (the surveyed targets' mean, 0.15 m without a survey).
+    target_radius: f64,
     /// Kinds of bad input already logged (log once, count always).
     logged: u32,
 }
@@ -86,6 +135,9 @@ const LOG_SLIP: u32 = 8;
 const LOG_JUMP: u32 = 16;
 const LOG_MOVED: u32 = 32;
 const LOG_RECOVERY: u32 = 64;
+const LOG_LIDAR_NAME: u32 = 128;
+const LOG_SURVEY: u32 = 256;
+const LOG_BEACON: u32 = 512;
 
 /// ZUPT at most this often while stopped: the updates are strongly correlated at IMU rate.
 const ZUPT_PERIOD_NS: i64 = 100_000_000;
@@ -100,11 +152,7 @@ impl Estimator {
         Ok(Self {
             t_i_o: cfg.wheel.t_i_o()?,
             frame,
-            phase: Phase::Aligning {
-                acc: StaticAccumulator::default(),
-                buffer: Vec::with_capacity(expected),
-                gnss: Vec::new(),
-            },
+            phase: Phase::aligning(expected),
             last_imu: None,
             odometer: WheelOdometer::new(&cfg.wheel),
             detector: ZeroVelocityDetector::new(
@@ -115,6 +163,12 @@ impl Estimator {
             last_zupt: i64::MIN,
             wheel_rejected_since: None,
             counters: Counters::default(),
+            start: None,
+            target_radius: if cfg.targets.is_empty() {
+                0.15
+            } else {
+                cfg.targets.iter().map(|t| t.radius_m).sum::<f64>() / cfg.targets.len() as f64
+            },
             logged: 0,
             cfg: cfg.clone(),
         })
@@ -126,6 +180,11 @@ impl Estimator {
             c.filter_resets = f.resets();
         }
         c
+    }
+
+    /// Where the start position came from, once aligned.
+    pub fn start_report(&self) -> Option<&StartReport> {
+        self.start.as_ref()
     }
 
     pub fn is_aligned(&self) -> bool {
@@ -153,8 +212,8 @@ impl Estimator {
             Measurement::Imu(s) => self.on_imu(s, out),
             Measurement::Wheel(w) => self.on_wheel(w),
             Measurement::Gnss(g) => self.on_gnss(g),
-            Measurement::Lidar(_) => self.counters.lidar_scans_unused += 1,
-            Measurement::Beacon(_) => self.counters.beacons_unused += 1,
+            Measurement::Lidar(scan) => self.on_lidar(scan),
+            Measurement::Beacon(b) => self.on_beacon(b),
             Measurement::Truth(_) => {}
         }
     }
@@ -282,18 +341,183 @@ impl Estimator {
         Vector3::from_column_slice(&self.cfg.alignment.position_m)
     }
 
+    /// True if the scans and beacons of the static period are wanted for the start position.
+    fn targets_wanted(&self) -> bool {
+        self.cfg.enable.targets && self.cfg.alignment.position_source == PositionSource::Target
+    }
+
+    /// During alignment (position source "target"): detects the spheres in the scan and keeps
+    /// them, in I. Otherwise the scan is not used yet (LiDAR odometry is a later stage).
+    fn on_lidar(&mut self, scan: &LidarScan) {
+        let wanted = self.targets_wanted();
+        let Phase::Aligning { sightings, .. } = &mut self.phase else {
+            self.counters.lidar_scans_unused += 1;
+            return;
+        };
+        if !wanted {
+            self.counters.lidar_scans_unused += 1;
+            return;
+        }
+        let Some(t_i_l) = self
+            .cfg
+            .lidars
+            .iter()
+            .find(|l| l.name == scan.sensor)
+            .and_then(|l| l.t_i_l().ok())
+        else {
+            self.counters.lidar_unknown_sensor += 1;
+            if self.logged & LOG_LIDAR_NAME == 0 {
+                self.logged |= LOG_LIDAR_NAME;
+                tracing::warn!(
+                    sensor = scan.sensor,
+                    "scan from a LiDAR that no [[lidar]] table names: ignored (counted; logged once)"
+                );
+            }
+            return;
+        };
+        let found = detect(
+            &scan.points,
+            self.target_radius,
+            &self.cfg.target_detection,
+            &mut self.counters.target_rejections,
+        );
+        let r = t_i_l.rotation.to_rotation_matrix().into_inner();
+        for d in &found {
+            let c = t_i_l * nalgebra::Point3::from(d.centre);
+            sightings.add(&c.coords, &(r * d.covariance * r.transpose()));
+        }
+        self.counters.target_detections += found.len() as u64;
+    }
+
+    /// During alignment (position source "target"): keeps the target position each tag gives —
+    /// the configured survey's where it has the id.
+    fn on_beacon(&mut self, b: &TargetBeacon) {
+        if !(b.latitude_deg.is_finite() && b.longitude_deg.is_finite() && b.height_m.is_finite())
+            || b.latitude_deg.abs() > 90.0
+        {
+            self.counters.beacon_invalid += 1;
+            self.log_once(LOG_BEACON, "UWB beacon with an invalid position dropped");
+            return;
+        }
+        let wanted = self.targets_wanted();
+        if !wanted || !matches!(self.phase, Phase::Aligning { .. }) {
+            self.counters.beacons_unused += 1;
+            return;
+        }
+        let geo = |lat, lon, h| self.frame.to_enu(&Geodetic::from_degrees(lat, lon, h));
+        let mut q = geo(b.latitude_deg, b.longitude_deg, b.height_m);
+        if let Some(s) = self.cfg.targets.iter().find(|t| t.id == b.id) {
+            let surveyed = geo(s.latitude_deg, s.longitude_deg, s.height_m);
+            if (surveyed - q).norm() > self.cfg.target_detection.association_gate_m {
+                self.counters.beacon_survey_mismatch += 1;
+                let msg = format!(
+                    "tag {} broadcasts a position {:.2} m from its survey: the survey is used",
+                    b.id,
+                    (surveyed - q).norm()
+                );
+                self.log_once(LOG_SURVEY, &msg);
+            }
+            q = surveyed;
+        }
+        if let Phase::Aligning { tags, .. } = &mut self.phase {
+            match tags.iter_mut().find(|t| t.id == b.id) {
+                Some(t) => t.position = q,
+                None => tags.push(Tag {
+                    id: b.id,
+                    position: q,
+                }),
+            }
+        }
+    }
+
+    /// The start position for the configured source, its covariance and the report; falls back
+    /// to `alignment.position_m` (and says why) when the source gives nothing.
+    fn resolve_start(
+        &self,
+        r_g_i: &Matrix3<f64>,
+        attitude_cov: &Matrix3<f64>,
+    ) -> (Vector3<f64>, Matrix3<f64>, StartReport) {
+        let configured = Vector3::from_column_slice(&self.cfg.alignment.position_m);
+        let cfg_cov = Matrix3::identity() * self.cfg.alignment.position_sigma_m.powi(2);
+        let Phase::Aligning {
+            gnss,
+            sightings,
+            tags,
+            ..
+        } = &self.phase
+        else {
+            return (configured, cfg_cov, StartReport::default());
+        };
+        let report = |source: &str, p: &Vector3<f64>, c: &Matrix3<f64>| StartReport {
+            source: source.into(),
+            position_m: [p.x, p.y, p.z],
+            sigma_m: [c[(0, 0)].sqrt(), c[(1, 1)].sqrt(), c[(2, 2)].sqrt()],
+            target_ids: Vec::new(),
+            fallback: None,
+        };
+        let fallback = |why: String| {
+            tracing::warn!("start position: {why}; using alignment.position_m");
+            let mut r = report("configured", &configured, &cfg_cov);
+            r.fallback = Some(why);
+            (configured, cfg_cov, r)
+        };
+        match self.cfg.alignment.position_source {
+            PositionSource::Configured => (
+                configured,
+                cfg_cov,
+                report("configured", &configured, &cfg_cov),
+            ),
+            PositionSource::Gnss if gnss.is_empty() => {
+                fallback("no usable GNSS fix during the static period".into())
+            }
+            PositionSource::Gnss => {
+                let p = gnss.iter().sum::<Vector3<f64>>() / gnss.len() as f64;
+                (p, cfg_cov, report("gnss", &p, &cfg_cov))
+            }
+            PositionSource::Target if !self.cfg.enable.targets => {
+                fallback("targets are disabled ([enable] targets / --disable targets)".into())
+            }
+            PositionSource::Target => {
+                let td = &self.cfg.target_detection;
+                match start_from_targets(
+                    &sightings.sightings(),
+                    tags,
+                    r_g_i,
+                    attitude_cov,
+                    td.survey_sigma_m,
+                    td.association_gate_m,
+                ) {
+                    Ok(StartFix {
+                        position,
+                        covariance,
+                        target_ids,
+                        spread_m,
+                    }) => {
+                        tracing::info!(?target_ids, spread_m, "start position from targets");
+                        let mut r = report("target", &position, &covariance);
+                        r.target_ids = target_ids;
+                        (position, covariance, r)
+                    }
+                    Err(e) => fallback(format!("from targets: {e}")),
+                }
+            }
+        }
+    }
+
     /// Coarse alignment from the static means, then fine alignment: the buffered static samples
     /// are run through the filter again with zero-velocity updates, refining tilt and biases.
     fn finish_alignment(&mut self) {
-        let p0 = self.start_position();
-        let Phase::Aligning { acc, buffer, .. } = &mut self.phase else {
+        let p_provisional = self.start_position();
+        let Phase::Aligning { acc, .. } = &self.phase else {
             return;
         };
-        let buffer = std::mem::take(buffer);
         // Gyrocompassing is the M-SINS's own alignment and always knows the Earth rate; the
         // `earth_rate` switch (the paper's ablation) only concerns the mechanization.
-        let Some(coarse) = acc.align(&self.frame.gravity(&p0), &self.frame.earth_rate(), 0.0)
-        else {
+        let Some(coarse) = acc.align(
+            &self.frame.gravity(&p_provisional),
+            &self.frame.earth_rate(),
+            0.0,
+        ) else {
             return;
         };
         let mech = Mechanization::new(self.frame.clone(), self.cfg.enable.earth_rate);
@@ -307,14 +531,24 @@ impl Estimator {
             let noise = imu.gyroscope_noise_density / coarse.duration_s.max(1.0).sqrt();
             ((imu.gyroscope_bias.powi(2) + noise.powi(2)).sqrt() / omega_h).clamp(1e-4, 0.5) * 2.0
         };
+        let attitude_cov = Matrix3::from_diagonal(&Vector3::new(
+            tilt_sigma.powi(2),
+            tilt_sigma.powi(2),
+            heading_sigma.powi(2),
+        ));
+        let (p0, p0_cov, report) = self.resolve_start(&coarse.r_g_i, &attitude_cov);
+        self.start = Some(report);
+        let Phase::Aligning { buffer, .. } = &mut self.phase else {
+            return;
+        };
+        let buffer = std::mem::take(buffer);
         let mut p = Cov::zeros();
         let set = |p: &mut Cov, start: usize, len: usize, sigma: f64| {
             for i in start..start + len {
                 p[(i, i)] = sigma * sigma;
             }
         };
-        let ps = self.cfg.alignment.position_sigma_m;
-        set(&mut p, idx::P, 3, ps);
+        p.fixed_view_mut::<3, 3>(idx::P, idx::P).copy_from(&p0_cov);
         set(&mut p, idx::TH, 2, tilt_sigma);
         set(&mut p, idx::TH + 2, 1, heading_sigma);
         set(&mut p, idx::V, 3, 0.01);
@@ -388,11 +622,7 @@ impl Estimator {
                     LOG_MOVED,
                     "vehicle moving during alignment: restarting the static period",
                 );
-                self.phase = Phase::Aligning {
-                    acc: StaticAccumulator::default(),
-                    buffer: Vec::new(),
-                    gnss: Vec::new(),
-                };
+                self.phase = Phase::aligning(0);
             }
         }
         if !self.cfg.enable.wheels {

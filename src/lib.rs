@@ -16,3 +16,4 @@ pub mod math;
 pub mod replay;
 pub mod sensors;
 pub mod sim;
+pub mod targets;

@@ -143,6 +143,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "poses": poses,
         "messages_too_late": late,
         "counters": counters,
+        "start_position": estimator.start_report(),
         "topics": stats.topics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"decoded": v.decoded, "failed": v.failed, "skipped": v.skipped}))).collect::<serde_json::Map<_, _>>(),
         "disabled": args.disable,
     });
