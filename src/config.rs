@@ -572,6 +572,7 @@ impl Config {
             ("radius_tolerance", td.radius_tolerance),
             ("max_range_m", td.max_range_m),
             ("association_gate_m", td.association_gate_m),
+            ("min_detection_rate", td.min_detection_rate),
         ] {
             check(
                 positive(v),
@@ -583,6 +584,11 @@ impl Config {
             td.survey_sigma_m.is_finite() && td.survey_sigma_m >= 0.0,
             vec![Key("target_detection"), Key("survey_sigma_m")],
             "must be a number ≥ 0".into(),
+        );
+        check(
+            td.min_detection_rate <= 1.0,
+            vec![Key("target_detection"), Key("min_detection_rate")],
+            "must be in (0, 1]".into(),
         );
         check(
             td.min_intensity.is_finite(),

@@ -79,6 +79,10 @@ pub struct StartReport {
     pub sigma_m: [f64; 3],
     /// Targets used (source "target").
     pub target_ids: Vec<u32>,
+    /// Source "target": spheres seen often enough, spheres left out as intermittent, tags heard.
+    pub spheres_seen: usize,
+    pub spheres_intermittent: usize,
+    pub tags_heard: Vec<u32>,
     /// Why the configured source could not be used, if it could not.
     pub fallback: Option<String>,
 }
@@ -92,6 +96,9 @@ enum Phase {
         sightings: SightingAccumulator,
         /// Tags heard, latest position per id, in G.
         tags: Vec<Tag>,
+        /// Scans searched for targets, and the LiDARs they came from.
+        scans: usize,
+        lidars: Vec<String>,
     },
     Navigating(Box<Eskf>),
 }
@@ -105,6 +112,8 @@ impl Phase {
             // Detections of one sphere in a standing vehicle's scans agree to centimetres.
             sightings: SightingAccumulator::new(0.2),
             tags: Vec::new(),
+            scans: 0,
+            lidars: Vec::new(),
         }
     }
 }
@@ -350,7 +359,13 @@ impl Estimator {
     /// them, in I. Otherwise the scan is not used yet (LiDAR odometry is a later stage).
     fn on_lidar(&mut self, scan: &LidarScan) {
         let wanted = self.targets_wanted();
-        let Phase::Aligning { sightings, .. } = &mut self.phase else {
+        let Phase::Aligning {
+            sightings,
+            scans,
+            lidars,
+            ..
+        } = &mut self.phase
+        else {
             self.counters.lidar_scans_unused += 1;
             return;
         };
@@ -375,6 +390,10 @@ impl Estimator {
             }
             return;
         };
+        *scans += 1;
+        if !lidars.contains(&scan.sensor) {
+            lidars.push(scan.sensor.clone());
+        }
         let found = detect(
             &scan.points,
             self.target_radius,
@@ -443,6 +462,8 @@ impl Estimator {
             gnss,
             sightings,
             tags,
+            scans,
+            lidars,
             ..
         } = &self.phase
         else {
@@ -454,6 +475,7 @@ impl Estimator {
             sigma_m: [c[(0, 0)].sqrt(), c[(1, 1)].sqrt(), c[(2, 2)].sqrt()],
             target_ids: Vec::new(),
             fallback: None,
+            ..StartReport::default()
         };
         let fallback = |why: String| {
             tracing::warn!("start position: {why}; using alignment.position_m");
@@ -479,14 +501,22 @@ impl Estimator {
             }
             PositionSource::Target => {
                 let td = &self.cfg.target_detection;
-                match start_from_targets(
-                    &sightings.sightings(),
+                let per_lidar = *scans as f64 / lidars.len().max(1) as f64;
+                let (steady, intermittent): (Vec<_>, Vec<_>) = sightings
+                    .sightings()
+                    .into_iter()
+                    .partition(|s| s.scans as f64 >= td.min_detection_rate * per_lidar);
+                let mut tags_heard: Vec<u32> = tags.iter().map(|t| t.id).collect();
+                tags_heard.sort_unstable();
+                let found = start_from_targets(
+                    &steady,
                     tags,
                     r_g_i,
                     attitude_cov,
                     td.survey_sigma_m,
                     td.association_gate_m,
-                ) {
+                );
+                let (p, c, mut r) = match found {
                     Ok(StartFix {
                         position,
                         covariance,
@@ -499,7 +529,11 @@ impl Estimator {
                         (position, covariance, r)
                     }
                     Err(e) => fallback(format!("from targets: {e}")),
-                }
+                };
+                r.spheres_seen = steady.len();
+                r.spheres_intermittent = intermittent.len();
+                r.tags_heard = tags_heard;
+                (p, c, r)
             }
         }
     }

@@ -33,6 +33,10 @@ pub struct DetectorConfig {
     pub radius_tolerance: f64,
     /// Targets farther than this are not detected (too few points to trust), m.
     pub max_range_m: f64,
+    /// For the start position: a sphere must be detected in at least this fraction of the
+    /// scans of the static period (a real target in view is seen in nearly every scan; a
+    /// bright object that passes the tests only with some noise draws is not).
+    pub min_detection_rate: f64,
     /// Sphere/tag pairings that put the vehicle within this distance of each other agree, m.
     pub association_gate_m: f64,
     /// 1σ of a tag's surveyed position, m.
@@ -42,12 +46,13 @@ pub struct DetectorConfig {
 impl Default for DetectorConfig {
     fn default() -> Self {
         DetectorConfig {
-            min_intensity: 40.0,
+            min_intensity: 60.0,
             cluster_distance_m: 0.3,
             min_points: 6,
             range_sigma_m: 0.02,
             radius_tolerance: 0.5,
-            max_range_m: 30.0,
+            max_range_m: 20.0,
+            min_detection_rate: 0.5,
             association_gate_m: 0.5,
             survey_sigma_m: 0.02,
         }
@@ -74,6 +79,8 @@ pub struct DetectorRejections {
     pub too_far: u64,
     pub fit_failed: u64,
     pub poor_fit: u64,
+    /// A plane fits the cluster at least as well as the sphere.
+    pub flat: u64,
     pub not_spherical: u64,
 }
 
@@ -114,6 +121,19 @@ pub fn detect(
         }
         if fit.inliers < cfg.min_points || fit.rms > 2.0 * cfg.range_sigma_m {
             rejections.poor_fit += 1;
+            continue;
+        }
+        // A bright flat thing (a steel roof-bolt plate, a sign) of about the sphere's size fits
+        // the sphere to within the noise too; it fits a plane better. Same number of
+        // parameters (3), so the smaller residual wins.
+        let cut = 3.0 * cfg.range_sigma_m;
+        let inliers: Vec<Vector3<f64>> = pts
+            .iter()
+            .copied()
+            .filter(|p| sphere_fit::residual(p, &fit.centre, radius).0.abs() <= cut)
+            .collect();
+        if sphere_fit::plane_sse(&inliers) <= fit.rms * fit.rms * fit.inliers as f64 {
+            rejections.flat += 1;
             continue;
         }
         // Curvature check, only where the cap has enough points and depth to show it: with
@@ -206,6 +226,62 @@ mod tests {
             1,
             "{rej:?}"
         );
+    }
+
+    /// One noisy OS1-512-like sweep (0.7° × 0.35°) of a sphere, or of a square plate of the
+    /// sphere's radius facing the sensor at 45°, at 4.5 m.
+    fn noisy_sweep(plate: bool, seed: u64) -> Vec<LidarPoint> {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 0.02).unwrap();
+        let c = Vector3::new(4.5, 0.3, 0.2);
+        let n = Vector3::new(-1.0, 1.0, 0.0).normalize();
+        let (u, v) = (Vector3::new(1.0, 1.0, 0.0).normalize(), Vector3::z());
+        let mut pts = Vec::new();
+        for i in -20..=20 {
+            for j in -20..=20 {
+                let (az, el) = (
+                    (i as f64 * 0.7).to_radians(),
+                    (j as f64 * 0.35).to_radians(),
+                );
+                let d = Vector3::new(az.cos() * el.cos(), az.sin() * el.cos(), el.sin());
+                let t = if plate {
+                    let t = n.dot(&c) / n.dot(&d);
+                    let q = d * t - c;
+                    (q.dot(&u).abs() <= 0.075 && q.dot(&v).abs() <= 0.075).then_some(t)
+                } else {
+                    let b = d.dot(&c);
+                    let disc = b * b - (c.norm_squared() - 0.15 * 0.15);
+                    (disc >= 0.0).then(|| b - disc.sqrt())
+                };
+                if let Some(t) = t {
+                    pts.push(point(d * (t + noise.sample(&mut rng)), 90.0));
+                }
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn a_sphere_is_found_in_nearly_every_sweep_a_flat_plate_in_few() {
+        let cfg = DetectorConfig::default();
+        let mut rej = DetectorRejections::default();
+        let rate = |plate: bool, rej: &mut DetectorRejections| {
+            (0..200)
+                .filter(|&k| detect(&noisy_sweep(plate, k), 0.15, &cfg, rej).len() == 1)
+                .count() as f64
+                / 200.0
+        };
+        let sphere = rate(false, &mut rej);
+        let plate = rate(true, &mut rej);
+        eprintln!("detected in: sphere {sphere}, plate {plate} of the sweeps");
+        assert!(sphere >= 0.9, "sphere found in {sphere}");
+        assert!(
+            plate < cfg.min_detection_rate,
+            "plate found in {plate}: the start position's detection-rate filter relies on it"
+        );
+        assert!(rej.flat > 0, "{rej:?}");
     }
 
     #[test]

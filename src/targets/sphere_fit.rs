@@ -154,6 +154,20 @@ pub fn fit_free_radius(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64)> {
     Some((c + mean, r2.sqrt()))
 }
 
+/// Sum of squared distances of the points to their best-fitting plane (the smallest eigenvalue
+/// of the scatter matrix): what a flat object would leave.
+pub fn plane_sse(points: &[Vector3<f64>]) -> f64 {
+    if points.len() < 3 {
+        return 0.0;
+    }
+    let mean = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+    let scatter = points.iter().fold(Matrix3::zeros(), |m, p| {
+        let q = p - mean;
+        m + q * q.transpose()
+    });
+    scatter.symmetric_eigenvalues().min().max(0.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -226,6 +240,18 @@ mod tests {
         let fit = fit_known_radius(&pts, 0.15, &Vector3::zeros(), 0.005).unwrap();
         assert_eq!(fit.inliers, 30);
         assert!((fit.centre - c).norm() < 0.01);
+    }
+
+    #[test]
+    fn plane_sse_is_zero_on_a_plane_and_large_on_a_cap() {
+        let plane: Vec<_> = (0..25)
+            .map(|i| Vector3::new(1.0 + 0.1 * (i % 5) as f64, 2.0, (i / 5) as f64 * 0.1))
+            .collect();
+        assert!(plane_sse(&plane) < 1e-20);
+        let c = Vector3::new(5.0, 0.0, 0.0);
+        let pts = cap(&c, 0.15, 40, 0.0, 2);
+        let sphere_sse: f64 = pts.iter().map(|p| residual(p, &c, 0.15).0.powi(2)).sum();
+        assert!(sphere_sse < 1e-20 && plane_sse(&pts) > 40.0 * 0.01f64.powi(2));
     }
 
     #[test]
