@@ -1,7 +1,8 @@
 //! KITTI trajectory files (FORMATS.md "Trajectory"): per pose, the top 3×4 of the 4×4 matrix of
 //! T_G_I, row-major, 12 numbers on one line. KITTI carries no time; the caller keeps the order.
 
-use anyhow::{Context, Result};
+use super::sink::Sink;
+use anyhow::Result;
 use nalgebra::Isometry3;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -9,38 +10,31 @@ use std::path::Path;
 
 /// Streaming KITTI writer, buffered; [`KittiWriter::finish`] reports write errors.
 pub struct KittiWriter<W: Write = BufWriter<File>> {
-    out: Option<W>,
-    name: String,
+    out: Sink<W>,
 }
 
 impl KittiWriter<BufWriter<File>> {
     pub fn create(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let file = File::create(path)
-            .with_context(|| format!("cannot create KITTI file {}", path.display()))?;
-        Ok(Self::new(
-            BufWriter::with_capacity(1 << 16, file),
-            path.display().to_string(),
-        ))
+        Ok(Self {
+            out: Sink::create(path.as_ref(), "KITTI")?,
+        })
     }
 }
 
 impl<W: Write> KittiWriter<W> {
     pub fn new(out: W, name: impl Into<String>) -> Self {
         Self {
-            out: Some(out),
-            name: name.into(),
+            out: Sink::new(out, name, "KITTI"),
         }
     }
 
     /// Appends one pose T_G_I.
     pub fn write(&mut self, pose: &Isometry3<f64>) -> Result<()> {
-        let out = self.out.as_mut().context("KITTI writer already finished")?;
         let r = pose.rotation.to_rotation_matrix();
         let r = r.matrix();
         let t = &pose.translation.vector;
         writeln!(
-            out,
+            self.out,
             "{:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e}",
             r[(0, 0)],
             r[(0, 1)],
@@ -55,27 +49,10 @@ impl<W: Write> KittiWriter<W> {
             r[(2, 2)],
             t.z
         )
-        .with_context(|| format!("cannot write to {}", self.name))
     }
 
-    pub fn finish(mut self) -> Result<W> {
-        let mut out = self.out.take().context("KITTI writer already finished")?;
-        out.flush()
-            .with_context(|| format!("cannot flush {}", self.name))?;
-        Ok(out)
-    }
-}
-
-impl<W: Write> Drop for KittiWriter<W> {
-    fn drop(&mut self) {
-        if let Some(out) = self.out.as_mut()
-            && let Err(err) = out.flush()
-        {
-            tracing::error!(
-                "{}: flushing on drop failed, poses may be lost: {err}",
-                self.name
-            );
-        }
+    pub fn finish(self) -> Result<W> {
+        self.out.finish()
     }
 }
 

@@ -13,6 +13,7 @@ pub mod kitti;
 pub mod metrics;
 pub mod plot;
 pub mod report;
+pub mod sink;
 pub mod sync;
 pub mod trajectory;
 pub mod tum;

@@ -2,13 +2,14 @@
 //! t in seconds since the Unix epoch with 9 decimals, the pose T_G_I of the body I in G, Hamilton
 //! quaternion written x y z w. `evo_ape tum` reads what [`TumWriter`] writes unchanged.
 
+use crate::eval::sink::Sink;
 use crate::eval::trajectory::Trajectory;
 use crate::sensors::TimeNs;
 use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A quaternion whose norm is further than this from 1 is normalised with a warning: it is
 /// probably not a rounding artefact but a writer that mixed up its fields.
@@ -180,8 +181,7 @@ fn write_time_s(out: &mut impl std::fmt::Write, t_ns: TimeNs) -> std::fmt::Resul
 /// Times must increase strictly, as [`read_tum`] requires. Call [`TumWriter::finish`] to see
 /// write errors; dropping without it flushes but can only log a failure.
 pub struct TumWriter<W: Write = BufWriter<File>> {
-    out: Option<W>,
-    name: String,
+    out: Sink<W>,
     last_t_ns: Option<TimeNs>,
     count: u64,
 }
@@ -189,25 +189,23 @@ pub struct TumWriter<W: Write = BufWriter<File>> {
 impl TumWriter<BufWriter<File>> {
     /// Creates (truncates) `path` and writes a header comment.
     pub fn create(path: impl AsRef<Path>) -> Result<Self> {
-        let path: PathBuf = path.as_ref().to_path_buf();
-        let file = File::create(&path)
-            .with_context(|| format!("cannot create TUM file {}", path.display()))?;
-        Self::new(
-            BufWriter::with_capacity(1 << 16, file),
-            path.display().to_string(),
-        )
+        Self::start(Sink::create(path.as_ref(), "TUM")?)
     }
 }
 
 impl<W: Write> TumWriter<W> {
     /// Wraps any writer; `name` appears in error messages.
-    pub fn new(mut out: W, name: impl Into<String>) -> Result<Self> {
-        let name = name.into();
-        writeln!(out, "# t tx ty tz qx qy qz qw (pose of I in G; t in s since the Unix epoch; Hamilton quaternion)")
-            .with_context(|| format!("cannot write to {name}"))?;
+    pub fn new(out: W, name: impl Into<String>) -> Result<Self> {
+        Self::start(Sink::new(out, name, "TUM"))
+    }
+
+    fn start(mut out: Sink<W>) -> Result<Self> {
+        writeln!(
+            out,
+            "# t tx ty tz qx qy qz qw (pose of I in G; t in s since the Unix epoch; Hamilton quaternion)"
+        )?;
         Ok(Self {
-            out: Some(out),
-            name,
+            out,
             last_t_ns: None,
             count: 0,
         })
@@ -220,7 +218,7 @@ impl<W: Write> TumWriter<W> {
         {
             bail!(
                 "{}: pose {} at {} s does not come after the previous one at {} s",
-                self.name,
+                self.out.name,
                 self.count + 1,
                 format_time_s(t_ns),
                 format_time_s(prev)
@@ -231,15 +229,14 @@ impl<W: Write> TumWriter<W> {
         if !(p.iter().all(|x| x.is_finite()) && q.iter().all(|x| x.is_finite())) {
             bail!(
                 "{}: pose at {} s is not finite: {pose}",
-                self.name,
+                self.out.name,
                 format_time_s(t_ns)
             );
         }
-        let out = self.out.as_mut().context("TUM writer already finished")?;
         let abs = t_ns.unsigned_abs();
         let sign = if t_ns < 0 { "-" } else { "" };
         writeln!(
-            out,
+            self.out,
             "{sign}{}.{:09} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
             abs / 1_000_000_000,
             abs % 1_000_000_000,
@@ -250,8 +247,7 @@ impl<W: Write> TumWriter<W> {
             q.y,
             q.z,
             q.w
-        )
-        .with_context(|| format!("cannot write to {}", self.name))?;
+        )?;
         self.last_t_ns = Some(t_ns);
         self.count += 1;
         Ok(())
@@ -264,30 +260,12 @@ impl<W: Write> TumWriter<W> {
 
     /// Flushes buffered lines to the OS.
     pub fn flush(&mut self) -> Result<()> {
-        let out = self.out.as_mut().context("TUM writer already finished")?;
-        out.flush()
-            .with_context(|| format!("cannot flush {}", self.name))
+        self.out.flush()
     }
 
     /// Flushes and closes; returns the inner writer so a caller can, e.g., fsync a file.
-    pub fn finish(mut self) -> Result<W> {
-        let mut out = self.out.take().context("TUM writer already finished")?;
-        out.flush()
-            .with_context(|| format!("cannot flush {}", self.name))?;
-        Ok(out)
-    }
-}
-
-impl<W: Write> Drop for TumWriter<W> {
-    fn drop(&mut self) {
-        if let Some(out) = self.out.as_mut()
-            && let Err(err) = out.flush()
-        {
-            tracing::error!(
-                "{}: flushing on drop failed, poses may be lost: {err}",
-                self.name
-            );
-        }
+    pub fn finish(self) -> Result<W> {
+        self.out.finish()
     }
 }
 
