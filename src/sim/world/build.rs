@@ -53,10 +53,23 @@ pub struct RoadwayInfo {
     pub chainage: Vec<f64>,
 }
 
+/// What the analytic ray caster needs to know about one region's surfaces.
+#[derive(Clone, Copy, Debug)]
+pub struct SpaceSurface {
+    pub kind: SurfaceKind,
+    pub reflectivity: f64,
+    /// A rock face closes the piece at u = 0 / u = 1 (dead ends, niche ends). Ends without
+    /// a face (mitres, open ends, the air's sides) are not surfaces.
+    pub cap_start: bool,
+    pub cap_end: bool,
+}
+
 /// Everything `World` is made of, before the BVH.
 pub struct Built {
     pub sections: Vec<Section>,
     pub spaces: Vec<Space>,
+    /// Per region, parallel to `spaces`.
+    pub surfaces: Vec<SpaceSurface>,
     pub grid: SpaceGrid,
     pub roadways: Vec<RoadwayInfo>,
     pub vertices: Vec<Vector3<f64>>,
@@ -469,21 +482,31 @@ fn box_axes(b: &BoxSpec) -> (Vector3<f64>, [Vector3<f64>; 3]) {
     )
 }
 
-/// Builds regions and meshes. The spec must have passed `validate()`.
-pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> {
+/// Builds regions and meshes. The spec must have passed `validate()`. With `mesh_rock` false
+/// only the solids (clutter, buildings) are meshed: the roadways, niches and ground are cast
+/// analytically from the regions (`cast.rs`); the full mesh is kept for the reference caster.
+pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyhow::Result<Built> {
     let step = spec.mesh_step_m;
     let mut sections = Vec::new();
     let mut spaces = Vec::new();
+    let mut surfaces = Vec::new();
     let mut roadways = Vec::new();
     for (i, r) in spec.roadways.iter().enumerate() {
         let path = format!("network.roadways[{i}]");
         sections.push(Section::new(&r.section, step));
         let pieces = pieces_of(r, &path, sections.len() - 1)?;
         let start = spaces.len();
+        let n = pieces.len();
         let mut chainage = vec![0.0];
-        for p in pieces {
+        for (k, p) in pieces.into_iter().enumerate() {
             chainage.push(chainage.last().copied().unwrap_or(0.0) + p.len);
             spaces.push(Space::Piece(p));
+            surfaces.push(SpaceSurface {
+                kind: SurfaceKind::Rock,
+                reflectivity: r.reflectivity,
+                cap_start: k == 0 && !r.open_start,
+                cap_end: k + 1 == n && !r.open_end,
+            });
         }
         roadways.push(RoadwayInfo {
             name: r.name.clone(),
@@ -540,6 +563,12 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> 
             step,
         ));
         chamber_spaces.push((spaces.len(), c.reflectivity));
+        surfaces.push(SpaceSurface {
+            kind: SurfaceKind::Rock,
+            reflectivity: c.reflectivity,
+            cap_start: true,
+            cap_end: true,
+        });
         spaces.push(Space::Piece(Piece {
             v0: road.point(u, 0.0, 0.0),
             d,
@@ -554,6 +583,12 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> 
         }));
     }
     let air_space = spec.surface.as_ref().map(|s| {
+        surfaces.push(SpaceSurface {
+            kind: SurfaceKind::Ground,
+            reflectivity: s.reflectivity,
+            cap_start: false,
+            cap_end: false,
+        });
         spaces.push(Space::Air(OpenAir {
             min_en: s.min_en,
             max_en: s.max_en,
@@ -575,18 +610,20 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> 
         triangles: Vec::new(),
         infos: Vec::new(),
     };
-    for (r, info) in spec.roadways.iter().zip(&roadways) {
-        mesh_tube(
-            &mut m,
-            &ctx,
-            info.pieces.clone(),
-            !r.open_start,
-            !r.open_end,
-            r.reflectivity,
-        );
-    }
-    for &(space, refl) in &chamber_spaces {
-        mesh_tube(&mut m, &ctx, space..space + 1, true, true, refl);
+    if mesh_rock {
+        for (r, info) in spec.roadways.iter().zip(&roadways) {
+            mesh_tube(
+                &mut m,
+                &ctx,
+                info.pieces.clone(),
+                !r.open_start,
+                !r.open_end,
+                r.reflectivity,
+            );
+        }
+        for &(space, refl) in &chamber_spaces {
+            mesh_tube(&mut m, &ctx, space..space + 1, true, true, refl);
+        }
     }
     mesh_clutter(&mut m, &ctx, spec, &roadways);
     if let (Some(s), Some(air)) = (&spec.surface, air_space) {
@@ -594,29 +631,31 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> 
         // ray caster (portal), which needs no hole in the mesh.
         let nx = (((s.max_en[0] - s.min_en[0]) / 5.0).ceil() as usize).clamp(1, 2000);
         let ny = (((s.max_en[1] - s.min_en[1]) / 5.0).ceil() as usize).clamp(1, 2000);
-        let base = m.vertices.len() as u32;
-        for iy in 0..=ny {
-            for ix in 0..=nx {
-                m.vertex(Vector3::new(
-                    s.min_en[0] + (s.max_en[0] - s.min_en[0]) * ix as f64 / nx as f64,
-                    s.min_en[1] + (s.max_en[1] - s.min_en[1]) * iy as f64 / ny as f64,
-                    s.height_m,
-                ));
+        if mesh_rock {
+            let base = m.vertices.len() as u32;
+            for iy in 0..=ny {
+                for ix in 0..=nx {
+                    m.vertex(Vector3::new(
+                        s.min_en[0] + (s.max_en[0] - s.min_en[0]) * ix as f64 / nx as f64,
+                        s.min_en[1] + (s.max_en[1] - s.min_en[1]) * iy as f64 / ny as f64,
+                        s.height_m,
+                    ));
+                }
             }
-        }
-        let w = nx as u32 + 1;
-        for iy in 0..ny as u32 {
-            for ix in 0..nx as u32 {
-                let a = base + iy * w + ix;
-                m.quad(
-                    a,
-                    a + 1,
-                    a + w + 1,
-                    a + w,
-                    air as u32,
-                    SurfaceKind::Ground,
-                    s.reflectivity,
-                );
+            let w = nx as u32 + 1;
+            for iy in 0..ny as u32 {
+                for ix in 0..nx as u32 {
+                    let a = base + iy * w + ix;
+                    m.quad(
+                        a,
+                        a + 1,
+                        a + w + 1,
+                        a + w,
+                        air as u32,
+                        SurfaceKind::Ground,
+                        s.reflectivity,
+                    );
+                }
             }
         }
         for b in &s.buildings {
@@ -627,6 +666,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField) -> anyhow::Result<Built> 
     Ok(Built {
         sections,
         spaces,
+        surfaces,
         grid,
         roadways,
         vertices: m.vertices,

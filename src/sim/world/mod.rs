@@ -1,15 +1,22 @@
 //! The simulated mine: roadway geometry, ray casting, free-space queries.
 //!
-//! `World::build` turns the scenario's `[network]` table ([`spec::NetworkSpec`]) into one
-//! triangle mesh (parry3d BVH) plus analytic spheres (targets, decoys). Free space is the union
-//! of roadway pieces, niches and the surface's open air; a ray that meets a rock surface lying
-//! inside another region's free space goes on through it, which is what makes junctions,
-//! crossings, niche openings and portals (see `space.rs`).
+//! `World::build` turns the scenario's `[network]` table ([`spec::NetworkSpec`]) into
+//! free-space regions, a triangle mesh (parry3d BVH) of the solid objects (clutter, buildings)
+//! and analytic spheres (targets, decoys). Free space is the union of roadway pieces, niches
+//! and the surface's open air; a ray's first real surface is where it leaves that union, which
+//! is what makes junctions, crossings, niche openings and portals (see `space.rs`). The regions
+//! are cast analytically, relief included (`cast.rs`); the solids through the BVH, with the
+//! rock exit as its limit.
 //!
-//! The mesh is stored in f32 (parry3d's precision) relative to the network's centre, so over a
-//! few km the rounding stays below 0.2 mm.
+//! The solids' mesh is stored in f32 (parry3d's precision) relative to the network's centre, so
+//! over a few km the rounding stays below 0.2 mm. The old caster, which meshed the roadways
+//! too, is kept as [`reference::MeshWorld`] to check the analytic one against.
 
 pub mod build;
+#[doc(hidden)]
+pub mod cast;
+#[doc(hidden)]
+pub mod reference;
 pub mod relief;
 pub mod section;
 pub mod space;
@@ -21,20 +28,14 @@ use parry3d::math::Vector as PVec;
 use parry3d::query::Ray;
 use parry3d::shape::{CompositeShapeRef, TriMesh};
 
-use build::{NO_SPACE, RoadwayInfo, SurfaceKind, TriInfo};
+use build::{RoadwayInfo, SpaceSurface, SurfaceKind, TriInfo};
 use relief::ReliefField;
 use section::Section;
-use space::{INSIDE_MARGIN, Space, SpaceGrid};
+use space::{Space, SpaceGrid};
 use spec::{NetworkSpec, SpecError};
 
 /// RNG stream ids (ChaCha `set_stream`) of the world, distinct from the sensors' streams.
 pub const RNG_STREAM_RELIEF: u64 = 0x5749_0001;
-
-/// After passing through a surface that is not one (a junction's wall), the ray restarts this
-/// far beyond it.
-const PASS_THROUGH_STEP: f64 = 2e-3;
-/// At most this many pass-throughs per ray (a crossing of several roadways needs a few).
-const MAX_PASS_THROUGH: usize = 32;
 
 /// A spherical target in G.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -88,12 +89,16 @@ struct Sphere {
 
 /// The built, ray-castable world. Immutable, `Sync`: scans cast from many threads.
 pub struct World {
-    /// World position of the mesh's coordinate origin.
+    /// Unique per built world (keys the caster's per-thread cache).
+    id: u64,
+    /// World position of the solids' mesh coordinate origin.
     origin: Vector3<f64>,
-    mesh: TriMesh,
+    /// Clutter and buildings (None if there are none).
+    solids: Option<TriMesh>,
     infos: Vec<TriInfo>,
     sections: Vec<Section>,
     spaces: Vec<Space>,
+    surfaces: Vec<SpaceSurface>,
     grid: SpaceGrid,
     relief: ReliefField,
     roadways: Vec<RoadwayInfo>,
@@ -105,37 +110,80 @@ impl World {
     /// Validates the spec and builds the geometry. The seed draws the wall relief. Errors are
     /// [`SpecError`]s (downcast to get the field path) with the offending key named.
     pub fn build(spec: &NetworkSpec, seed: u64) -> anyhow::Result<World> {
+        Ok(Self::build_parts(spec, seed, false)?.0)
+    }
+
+    /// The world, and with `mesh_rock` the full triangle mesh of the old caster (regions'
+    /// boundaries included) and its per-triangle data, in the world's mesh frame.
+    fn build_parts(
+        spec: &NetworkSpec,
+        seed: u64,
+        mesh_rock: bool,
+    ) -> anyhow::Result<(World, Option<(TriMesh, Vec<TriInfo>)>)> {
         spec.validate()?;
         let relief = ReliefField::new(seed);
-        let built = build::build(spec, &relief)?;
-        if built.triangles.is_empty() {
+        let built = build::build(spec, &relief, mesh_rock)?;
+        if built.spaces.is_empty() {
             anyhow::bail!("network: the geometry has no surfaces");
         }
+        // The mesh frame: the centre of the regions' bounds (rounded), so f32 stays precise.
         let (mut lo, mut hi) = (
             Vector3::repeat(f64::INFINITY),
             Vector3::repeat(f64::NEG_INFINITY),
         );
+        for s in &built.spaces {
+            let (a, b) = match s {
+                Space::Piece(_) => s.bounds(&built.sections, 0.0),
+                Space::Air(air) => (
+                    [air.min_en[0], air.min_en[1], air.ground],
+                    [air.max_en[0], air.max_en[1], air.ground],
+                ),
+            };
+            lo = lo.inf(&Vector3::from(a));
+            hi = hi.sup(&Vector3::from(b));
+        }
         for v in &built.vertices {
             lo = lo.inf(v);
             hi = hi.sup(v);
         }
         let origin = ((lo + hi) * 0.5).map(|c| c.round());
-        let vertices: Vec<PVec> = built
-            .vertices
+        let to_mesh = |vertices: &[Vector3<f64>], triangles: Vec<[u32; 3]>| {
+            let vertices: Vec<PVec> = vertices
+                .iter()
+                .map(|v| {
+                    let r = v - origin;
+                    PVec::new(r.x as f32, r.y as f32, r.z as f32)
+                })
+                .collect();
+            TriMesh::new(vertices, triangles)
+                .map_err(|e| anyhow::anyhow!("network: cannot build the triangle mesh: {e:?}"))
+        };
+        let (solid_tris, solid_infos): (Vec<[u32; 3]>, Vec<TriInfo>) = built
+            .triangles
             .iter()
-            .map(|v| {
-                let r = v - origin;
-                PVec::new(r.x as f32, r.y as f32, r.z as f32)
-            })
-            .collect();
-        let mesh = TriMesh::new(vertices, built.triangles)
-            .map_err(|e| anyhow::anyhow!("network: cannot build the triangle mesh: {e:?}"))?;
+            .zip(&built.infos)
+            .filter(|(_, info)| info.space == build::NO_SPACE)
+            .map(|(t, i)| (*t, *i))
+            .unzip();
+        let solids = if solid_tris.is_empty() {
+            None
+        } else {
+            Some(to_mesh(&built.vertices, solid_tris)?)
+        };
+        let full = if mesh_rock && !built.triangles.is_empty() {
+            Some((to_mesh(&built.vertices, built.triangles)?, built.infos))
+        } else {
+            None
+        };
+        static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let mut world = World {
+            id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             origin,
-            mesh,
-            infos: built.infos,
+            solids,
+            infos: solid_infos,
             sections: built.sections,
             spaces: built.spaces,
+            surfaces: built.surfaces,
             grid: built.grid,
             relief,
             roadways: built.roadways,
@@ -168,7 +216,7 @@ impl World {
                 object: HitObject::Decoy(i),
             });
         }
-        Ok(world)
+        Ok((world, full))
     }
 
     /// A sphere must sit in free space, clear of every wall by its radius plus the relief.
@@ -211,7 +259,7 @@ impl World {
         &self.targets
     }
 
-    /// Number of triangles in the mesh.
+    /// Number of triangles in the solids' mesh (clutter, buildings; the regions are analytic).
     pub fn triangle_count(&self) -> usize {
         self.infos.len()
     }
@@ -317,50 +365,52 @@ impl World {
                 });
             }
         }
-        let local = origin - self.origin;
-        let d = PVec::new(dir.x as f32, dir.y as f32, dir.z as f32);
-        let mut t0 = 0.0;
-        for _ in 0..MAX_PASS_THROUGH {
-            let o = local + dir * t0;
-            let ray = Ray::new(PVec::new(o.x as f32, o.y as f32, o.z as f32), d);
-            let Some((tri, toi)) =
-                CompositeShapeRef(&self.mesh).cast_local_ray(&ray, (limit - t0) as f32, true)
-            else {
-                return sphere_hit;
-            };
-            let t = t0 + toi as f64;
-            let info = &self.infos[tri as usize];
-            if info.space != NO_SPACE {
-                let p = origin + dir * t;
-                let own = info.space as usize;
-                let inside_other = self.grid.candidates(&p).any(|i| {
-                    i != own
-                        && self.spaces[i].depth(&p, &self.sections, &self.relief) > INSIDE_MARGIN
+        let rock = self.cast_regions(origin, dir, limit);
+        let rock_t = rock.map_or(limit, |h| h.t);
+        if let Some(mesh) = &self.solids {
+            let o = origin - self.origin;
+            let ray = Ray::new(
+                PVec::new(o.x as f32, o.y as f32, o.z as f32),
+                PVec::new(dir.x as f32, dir.y as f32, dir.z as f32),
+            );
+            if let Some((tri, toi)) =
+                CompositeShapeRef(mesh).cast_local_ray(&ray, rock_t as f32, true)
+                && (toi as f64) < rock_t
+            {
+                let info = &self.infos[tri as usize];
+                let n = info.normal;
+                let cos = (n[0] as f64 * dir.x + n[1] as f64 * dir.y + n[2] as f64 * dir.z).abs();
+                return Some(Hit {
+                    range: toi as f64,
+                    reflectivity: info.reflectivity as f64,
+                    cos_incidence: cos,
+                    retro: false,
+                    object: object_of(info.kind),
                 });
-                if inside_other {
-                    t0 = t + PASS_THROUGH_STEP;
-                    if t0 >= limit {
-                        return sphere_hit;
-                    }
-                    continue;
-                }
             }
-            let n = info.normal;
-            let cos = (n[0] as f64 * dir.x + n[1] as f64 * dir.y + n[2] as f64 * dir.z).abs();
-            return Some(Hit {
-                range: t,
-                reflectivity: info.reflectivity as f64,
-                cos_incidence: cos,
-                retro: false,
-                object: match info.kind {
-                    SurfaceKind::Rock => HitObject::Rock,
-                    SurfaceKind::Ground => HitObject::Ground,
-                    SurfaceKind::Clutter => HitObject::Clutter,
-                    SurfaceKind::Building => HitObject::Building,
-                },
-            });
         }
-        sphere_hit
+        let Some(hit) = rock else {
+            return sphere_hit;
+        };
+        let p = origin + dir * hit.t;
+        let n = self.hit_normal(&hit, &p);
+        let (kind, reflectivity) = self.hit_surface(&hit);
+        Some(Hit {
+            range: hit.t,
+            reflectivity,
+            cos_incidence: n.dot(dir).abs(),
+            retro: false,
+            object: object_of(kind),
+        })
+    }
+}
+
+fn object_of(kind: SurfaceKind) -> HitObject {
+    match kind {
+        SurfaceKind::Rock => HitObject::Rock,
+        SurfaceKind::Ground => HitObject::Ground,
+        SurfaceKind::Clutter => HitObject::Clutter,
+        SurfaceKind::Building => HitObject::Building,
     }
 }
 

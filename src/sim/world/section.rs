@@ -7,12 +7,12 @@ use super::spec::{SectionShape, SectionSpec};
 /// One polygon edge with its inward unit normal and whether it carries relief (the floor does
 /// not: the vehicle drives on it).
 #[derive(Clone, Copy, Debug)]
-struct Edge {
+pub struct Edge {
     /// A point on the edge.
-    p: [f64; 2],
+    pub p: [f64; 2],
     /// Inward unit normal.
-    n: [f64; 2],
-    relief: bool,
+    pub n: [f64; 2],
+    pub relief: bool,
 }
 
 /// A point of the perimeter used as a mesh ring vertex.
@@ -32,6 +32,11 @@ pub struct Section {
     /// Corners, counter-clockwise, starting at the right floor corner.
     corners: Vec<[f64; 2]>,
     edges: Vec<Edge>,
+    /// The relief-carrying edges (all but the floor) as a·y + b·h + g (inward distance), for
+    /// the ray caster's loops.
+    pub wall_a: Vec<f64>,
+    pub wall_b: Vec<f64>,
+    pub wall_g: Vec<f64>,
     /// Floor width / 2.
     pub half_width: f64,
     /// Height at the centre line.
@@ -91,7 +96,14 @@ impl Section {
                 relief: i != 0,
             });
         }
+        let walls = &edges[1..];
         Section {
+            wall_a: walls.iter().map(|e| e.n[0]).collect(),
+            wall_b: walls.iter().map(|e| e.n[1]).collect(),
+            wall_g: walls
+                .iter()
+                .map(|e| -(e.p[0] * e.n[0] + e.p[1] * e.n[1]))
+                .collect(),
             corners,
             edges,
             half_width: w2,
@@ -112,6 +124,32 @@ impl Section {
             d = d.min(dist);
         }
         d
+    }
+
+    /// Nominal depth (no relief) if it is above `floor_at`, else None (stops at the first
+    /// edge below it).
+    #[inline]
+    pub fn nominal_depth_above(&self, y: f64, h: f64, floor_at: f64) -> Option<f64> {
+        if h <= floor_at {
+            return None;
+        }
+        let mut d = h;
+        for k in 0..self.wall_a.len() {
+            let v = self.wall_a[k] * y + self.wall_b[k] * h + self.wall_g[k];
+            if v <= floor_at {
+                return None;
+            }
+            if v < d {
+                d = v;
+            }
+        }
+        Some(d)
+    }
+
+    /// The polygon's edges, counter-clockwise from the floor (edge 0, the only one without
+    /// relief).
+    pub fn edges(&self) -> &[Edge] {
+        &self.edges
     }
 
     /// Perimeter vertices for mesh rings: every edge cut into pieces of at most `step` m.

@@ -93,6 +93,31 @@ impl Piece {
         s.depth(c.y, c.h, r).min(c.end_depth)
     }
 
+    /// `self.depth(p, ..) > margin`, without the relief where the nominal depth decides.
+    #[inline]
+    pub fn inside(
+        &self,
+        p: &Vector3<f64>,
+        sections: &[Section],
+        relief: &ReliefField,
+        margin: f64,
+    ) -> bool {
+        let c = self.coords(p);
+        if c.end_depth <= margin {
+            return false;
+        }
+        let s = &sections[self.section];
+        let amp = self.relief_amplitude;
+        let Some(nominal) = s.nominal_depth_above(c.y, c.h, margin - amp) else {
+            return false;
+        };
+        if nominal - amp > margin {
+            return true;
+        }
+        let r = relief.displacement(p, amp, self.relief_wavelength);
+        s.depth(c.y, c.h, r) > margin
+    }
+
     /// Horizontal bounding box corners of the nominal piece, grown by `pad`.
     pub fn bounds(&self, sections: &[Section], pad: f64) -> ([f64; 3], [f64; 3]) {
         let s = &sections[self.section];
@@ -146,6 +171,21 @@ impl Space {
         match self {
             Space::Piece(piece) => piece.depth(p, sections, relief),
             Space::Air(air) => air.depth(p),
+        }
+    }
+
+    /// `self.depth(p, ..) > margin`, faster.
+    #[inline]
+    pub fn inside(
+        &self,
+        p: &Vector3<f64>,
+        sections: &[Section],
+        relief: &ReliefField,
+        margin: f64,
+    ) -> bool {
+        match self {
+            Space::Piece(piece) => piece.inside(p, sections, relief, margin),
+            Space::Air(air) => air.depth(p) > margin,
         }
     }
 
