@@ -221,82 +221,103 @@ pub fn simulate(scenario: &Scenario, dir: &Path, opts: &SimOptions) -> Result<Si
         .gnss
         .map(|g| GnssSynth::new(g, s.network.surface.clone(), s.seed));
 
-    let mut log = LogWriter::create(&dir.join("sensors.mcap"))?;
+    let log = LogWriter::create(&dir.join("sensors.mcap"))?;
     let mut tum = TumWriter::create(dir.join("truth.tum"))?;
     let start = motion.start_ns();
     let end = motion.end_ns();
     let bar = progress_bar(opts.progress, end - start);
 
     let mut counts = Counts::default();
-    let mut batch: Vec<(TimeNs, Measurement)> = Vec::new();
-    let mut heard: Vec<TargetBeacon> = Vec::new();
-    let imu_period = imu.period_ns();
-    let wheel_period = wheels.period_ns();
-    let mut next_imu = start;
-    let mut next_wheel = start;
-    let mut next_gnss = start;
-    let mut w0 = start;
-    while w0 <= end {
-        let w1 = (w0 + WINDOW_NS).min(end + 1);
-        batch.clear();
-        while next_imu < w1 {
-            let t = next_imu;
-            let state = motion.state_at_ns(t);
-            let pose = state.pose();
-            tum.write(t, &pose)?;
-            batch.push((
-                t,
-                Measurement::Truth(TruthPose {
-                    t,
-                    p_g_i: state.p,
-                    q_g_i: UnitQuaternion::from_matrix(&state.rot),
-                }),
-            ));
-            counts.truth += 1;
-            let sample = imu.sample(&motion, &frame, t);
-            let rel = motion.rel_s(t);
-            if s.faults.imu_gap.iter().any(|g| g.contains(rel)) {
-                counts.imu_dropped_by_gap += 1;
-            } else {
-                batch.push((t, Measurement::Imu(sample)));
-                counts.imu += 1;
-            }
-            next_imu += imu_period;
-        }
-        while next_wheel < w1 {
-            batch.push((
-                next_wheel,
-                Measurement::Wheel(wheels.sample(&motion, next_wheel)),
-            ));
-            counts.wheel += 1;
-            next_wheel += wheel_period;
-        }
-        if let Some(g) = gnss.as_mut() {
-            while next_gnss < w1 {
-                if let Some(fix) = g.sample(&motion, &frame, next_gnss) {
-                    batch.push((next_gnss, Measurement::Gnss(fix)));
-                    counts.gnss += 1;
+    // The log is written on its own thread (serialisation and zstd), one window behind the
+    // generation, so the writing overlaps the next window's ray casting. Same order, same bytes.
+    let (to_writer, batches) = std::sync::mpsc::sync_channel::<Vec<(TimeNs, Measurement)>>(1);
+    let (from_writer, spent) = std::sync::mpsc::channel::<Vec<(TimeNs, Measurement)>>();
+    std::thread::scope(|scope| -> Result<()> {
+        let writer = scope.spawn(move || -> Result<LogWriter> {
+            let mut log = log;
+            for mut batch in batches {
+                for (key, m) in &batch {
+                    log.write_received(m, *key)?;
                 }
-                next_gnss += g.period_ns();
+                batch.clear();
+                let _ = from_writer.send(batch);
             }
+            Ok(log)
+        });
+        let mut heard: Vec<TargetBeacon> = Vec::new();
+        let imu_period = imu.period_ns();
+        let wheel_period = wheels.period_ns();
+        let mut next_imu = start;
+        let mut next_wheel = start;
+        let mut next_gnss = start;
+        let mut w0 = start;
+        while w0 <= end {
+            let w1 = (w0 + WINDOW_NS).min(end + 1);
+            let mut batch = spent.try_recv().unwrap_or_default();
+            while next_imu < w1 {
+                let t = next_imu;
+                let state = motion.state_at_ns(t);
+                let pose = state.pose();
+                tum.write(t, &pose)?;
+                batch.push((
+                    t,
+                    Measurement::Truth(TruthPose {
+                        t,
+                        p_g_i: state.p,
+                        q_g_i: UnitQuaternion::from_matrix(&state.rot),
+                    }),
+                ));
+                counts.truth += 1;
+                let sample = imu.sample(&motion, &frame, t);
+                let rel = motion.rel_s(t);
+                if s.faults.imu_gap.iter().any(|g| g.contains(rel)) {
+                    counts.imu_dropped_by_gap += 1;
+                } else {
+                    batch.push((t, Measurement::Imu(sample)));
+                    counts.imu += 1;
+                }
+                next_imu += imu_period;
+            }
+            while next_wheel < w1 {
+                batch.push((
+                    next_wheel,
+                    Measurement::Wheel(wheels.sample(&motion, next_wheel)),
+                ));
+                counts.wheel += 1;
+                next_wheel += wheel_period;
+            }
+            if let Some(g) = gnss.as_mut() {
+                while next_gnss < w1 {
+                    if let Some(fix) = g.sample(&motion, &frame, next_gnss) {
+                        batch.push((next_gnss, Measurement::Gnss(fix)));
+                        counts.gnss += 1;
+                    }
+                    next_gnss += g.period_ns();
+                }
+            }
+            heard.clear();
+            beacons.broadcasts(&motion, &frame, w0, w1, &mut heard);
+            counts.beacon += heard.len() as u64;
+            batch.extend(heard.iter().map(|b| (b.t, Measurement::Beacon(*b))));
+            if let Some(l) = lidar.as_mut() {
+                l.scans_ending_in(&motion, w0, w1, &mut batch, &mut counts)?;
+            }
+            // Stable sort: same stamp and kind keep generation order.
+            batch.sort_by_key(|(key, m)| (*key, kind_rank(m)));
+            if to_writer.send(batch).is_err() {
+                break; // the writer stopped on an error: it is reported below
+            }
+            bar.set_position((w1 - start).max(0) as u64 / 1_000_000);
+            w0 = w1;
         }
-        heard.clear();
-        beacons.broadcasts(&motion, &frame, w0, w1, &mut heard);
-        counts.beacon += heard.len() as u64;
-        batch.extend(heard.iter().map(|b| (b.t, Measurement::Beacon(*b))));
-        if let Some(l) = lidar.as_mut() {
-            l.scans_ending_in(&motion, w0, w1, &mut batch, &mut counts)?;
-        }
-        // Stable sort: same stamp and kind keep generation order.
-        batch.sort_by_key(|(key, m)| (*key, kind_rank(m)));
-        for (key, m) in &batch {
-            log.write_received(m, *key)?;
-        }
-        bar.set_position((w1 - start).max(0) as u64 / 1_000_000);
-        w0 = w1;
-    }
-    bar.finish_and_clear();
-    log.finish()?;
+        drop(to_writer);
+        let log = writer
+            .join()
+            .map_err(|_| anyhow::anyhow!("the sensor log writer panicked"))??;
+        bar.finish_and_clear();
+        log.finish()?;
+        Ok(())
+    })?;
     tum.finish()?;
 
     let config = estimator_config(scenario, &motion, &frame, &beacons, with_lidar);

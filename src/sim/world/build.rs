@@ -62,6 +62,8 @@ pub struct SpaceSurface {
     /// a face (mitres, open ends, the air's sides) are not surfaces.
     pub cap_start: bool,
     pub cap_end: bool,
+    /// √(1 + k²) of the start and end planes (pieces), for the distance to them.
+    pub end_scale: [f64; 2],
 }
 
 /// Everything `World` is made of, before the BVH.
@@ -499,6 +501,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyho
         let n = pieces.len();
         let mut chainage = vec![0.0];
         for (k, p) in pieces.into_iter().enumerate() {
+            let (k0, k1) = (p.k0, p.k1);
             chainage.push(chainage.last().copied().unwrap_or(0.0) + p.len);
             spaces.push(Space::Piece(p));
             surfaces.push(SpaceSurface {
@@ -506,6 +509,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyho
                 reflectivity: r.reflectivity,
                 cap_start: k == 0 && !r.open_start,
                 cap_end: k + 1 == n && !r.open_end,
+                end_scale: [(1.0 + k0 * k0).sqrt(), (1.0 + k1 * k1).sqrt()],
             });
         }
         roadways.push(RoadwayInfo {
@@ -568,6 +572,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyho
             reflectivity: c.reflectivity,
             cap_start: true,
             cap_end: true,
+            end_scale: [1.0, 1.0],
         });
         spaces.push(Space::Piece(Piece {
             v0: road.point(u, 0.0, 0.0),
@@ -588,6 +593,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyho
             reflectivity: s.reflectivity,
             cap_start: false,
             cap_end: false,
+            end_scale: [1.0, 1.0],
         });
         spaces.push(Space::Air(OpenAir {
             min_en: s.min_en,

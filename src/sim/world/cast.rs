@@ -313,10 +313,7 @@ impl World {
             if hit.via == Via::Open {
                 let q = o + d * (hit.t + OPEN_STEP);
                 for i in self.grid.candidates(&q) {
-                    if i != own
-                        && n < MAX_ACTIVE
-                        && self.spaces[i].inside(&q, &self.sections, &self.relief, 0.0)
-                    {
+                    if i != own && n < MAX_ACTIVE && self.inside_region(i, &q, 0.0) {
                         active[n] = i as u32;
                         n += 1;
                     }
@@ -327,10 +324,7 @@ impl World {
             } else {
                 let p = o + d * hit.t;
                 for i in self.grid.candidates(&p) {
-                    if i != own
-                        && n < MAX_ACTIVE
-                        && self.spaces[i].inside(&p, &self.sections, &self.relief, INSIDE_MARGIN)
-                    {
+                    if i != own && n < MAX_ACTIVE && self.inside_region(i, &p, INSIDE_MARGIN) {
                         active[n] = i as u32;
                         n += 1;
                     }
@@ -342,6 +336,39 @@ impl World {
             t = hit.t;
         }
         None
+    }
+
+    /// `self.spaces[i].depth(p) > margin` (as `Piece::inside`, with the end planes' scale
+    /// cached).
+    #[inline]
+    fn inside_region(&self, i: usize, p: &Vector3<f64>, margin: f64) -> bool {
+        let piece = match &self.spaces[i] {
+            Space::Air(air) => return air.depth(p) > margin,
+            Space::Piece(piece) => piece,
+        };
+        let [c0, c1] = self.surfaces[i].end_scale;
+        let qx = p.x - piece.v0.x;
+        let qy = p.y - piece.v0.y;
+        let a = qx * piece.d[0] + qy * piece.d[1];
+        let y = qx * piece.l[0] + qy * piece.l[1];
+        let a0 = piece.k0 * y;
+        let a1 = piece.len + piece.k1 * y;
+        let end_depth = ((a - a0) / c0).min((a1 - a) / c1);
+        if end_depth <= margin {
+            return false;
+        }
+        let u = (a - a0) / (a1 - a0);
+        let h = p.z - (piece.v0.z + u * piece.dz);
+        let s = &self.sections[piece.section];
+        let amp = piece.relief_amplitude;
+        let Some(nominal) = s.nominal_depth_above(y, h, margin - amp) else {
+            return false;
+        };
+        if nominal - amp > margin {
+            return true;
+        }
+        let r = self.relief.displacement(p, amp, piece.relief_wavelength);
+        s.depth(y, h, r) > margin
     }
 
     /// The regions holding the ray origin. Scans cast many rays from one origin (a LiDAR
@@ -360,7 +387,7 @@ impl World {
         let mut active = [0u32; MAX_ACTIVE];
         let mut n = 0;
         for i in self.grid.candidates(o) {
-            if n < MAX_ACTIVE && self.spaces[i].inside(o, &self.sections, &self.relief, 0.0) {
+            if n < MAX_ACTIVE && self.inside_region(i, o, 0.0) {
                 active[n] = i as u32;
                 n += 1;
             }
@@ -403,8 +430,7 @@ impl World {
         let edges = self.sections[piece.section].edges();
         let r = PieceRay::new(piece, edges, o, d);
         // End planes: N ≥ 0 (start), D − N ≥ 0 (end); a dead-end face may bulge out by A.
-        let c0 = (1.0 + piece.k0 * piece.k0).sqrt();
-        let c1 = (1.0 + piece.k1 * piece.k1).sqrt();
+        let [c0, c1] = surf.end_scale;
         let off0 = if surf.cap_start { amp * c0 } else { 0.0 };
         let off1 = if surf.cap_end { amp * c1 } else { 0.0 };
         let mut lo = t_s;
@@ -560,7 +586,18 @@ impl World {
         if amp == 0.0 {
             return (band, band_via, None);
         }
-        self.march(&r, &cand, cap_start, cap_end, o, d, band, stop, stop_via)
+        self.march(
+            &r,
+            &cand,
+            surf.end_scale,
+            cap_start,
+            cap_end,
+            o,
+            d,
+            band,
+            stop,
+            stop_via,
+        )
     }
 
     /// Safe root finding of the relief-carrying constraints on [t0, stop).
@@ -570,6 +607,7 @@ impl World {
         &self,
         r: &PieceRay,
         cand: &Candidates,
+        scale: [f64; 2],
         cap_start: bool,
         cap_end: bool,
         o: &Vector3<f64>,
@@ -607,8 +645,7 @@ impl World {
         let m_wall = amp * waves.curvature_bound;
         let m_h = r.h_curvature_bound(t0, stop);
         let dh = Vector3::new(piece.d[0], piece.d[1], 0.0);
-        let c0 = (1.0 + piece.k0 * piece.k0).sqrt();
-        let c1 = (1.0 + piece.k1 * piece.k1).sqrt();
+        let [c0, c1] = scale;
         let ta = d.dot(&dh);
         // Dead-end faces: the relief is taken at the point's projection onto the end plane
         // along the roadway axis, a point moving on its own line.

@@ -84,11 +84,48 @@ impl RayWaves {
     /// f(t) and f'(t) (unit amplitude: multiply by the amplitude).
     #[inline]
     pub fn eval(&self, t: f64) -> (f64, f64) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2. Same operations (no FMA), so the same bits.
+                return unsafe { self.eval_avx2(t) };
+            }
+        }
+        self.eval_impl(t)
+    }
+
+    /// f, f', f'' at t, and the gradient ∇f of the field at the point (unit amplitude).
+    #[inline]
+    pub fn eval2(&self, t: f64) -> (f64, f64, f64, Vector3<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: as in `eval`.
+                return unsafe { self.eval2_avx2(t) };
+            }
+        }
+        self.eval2_impl(t)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn eval_avx2(&self, t: f64) -> (f64, f64) {
+        self.eval_impl(t)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn eval2_avx2(&self, t: f64) -> (f64, f64, f64, Vector3<f64>) {
+        self.eval2_impl(t)
+    }
+
+    #[inline(always)]
+    fn eval_impl(&self, t: f64) -> (f64, f64) {
         let mut x = [0.0; WAVES];
         for i in 0..WAVES {
             x[i] = self.psi[i] + self.omega[i] * t;
         }
-        let (s, c) = sincos8(&x);
+        let (s, c) = sincos8_impl(&x);
         let (mut f, mut df) = (0.0, 0.0);
         for i in 0..WAVES {
             f += self.weight[i] * s[i];
@@ -97,14 +134,13 @@ impl RayWaves {
         (f, df)
     }
 
-    /// f, f', f'' at t, and the gradient ∇f of the field at the point (unit amplitude).
-    #[inline]
-    pub fn eval2(&self, t: f64) -> (f64, f64, f64, Vector3<f64>) {
+    #[inline(always)]
+    fn eval2_impl(&self, t: f64) -> (f64, f64, f64, Vector3<f64>) {
         let mut x = [0.0; WAVES];
         for i in 0..WAVES {
             x[i] = self.psi[i] + self.omega[i] * t;
         }
-        let (s, c) = sincos8(&x);
+        let (s, c) = sincos8_impl(&x);
         let (mut f, mut df, mut ddf) = (0.0, 0.0, 0.0);
         let mut g = [0.0; 3];
         for i in 0..WAVES {
