@@ -52,10 +52,7 @@ impl<W: Write + Seek> LogWriter<W> {
         let options = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("minenav ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(mcap::Compression::Zstd))
-            // Level 1 (zstd's fast strategy): the simulator writes GBs of point clouds, and
-            // level 3's double-fast matcher was a fifth of a whole run's CPU for ~10% less size.
-            .compression_level(1);
+            .compression(Some(mcap::Compression::Zstd));
         let mcap = options
             .create(sink)
             .context("cannot write the MCAP header")?;

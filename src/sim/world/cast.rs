@@ -660,8 +660,9 @@ impl World {
         let w_start = cap_start.then(|| cap_waves(0.0));
         let w_end = cap_end.then(|| cap_waves(piece.len));
         let mut t = t0;
+        let k3 = amp * waves.cubic_bound;
         for _ in 0..MAX_STEPS {
-            let (f, df) = waves.eval(t);
+            let (f, df, ddf, _) = waves.eval2(t);
             let (rr, dr) = (amp * f, amp * df);
             let y = r.y(t);
             let (h, hd) = r.h(t);
@@ -724,13 +725,30 @@ impl World {
                 };
             }
             // The step no constraint's lower bound can cross.
-            let mut step = safe_step(g, gs, gm);
+            // Walls: with the relief's curvature at t known, over a trial step h_try the
+            // curvature of g is at least -A (f''(t) + K3 h_try) (K3 bounds the third
+            // derivative of f): a tighter bound than the global one, often a much longer step
+            // for grazing rays.
+            let wall_step = |v: f64, s: f64, m: f64, beta_m: f64| {
+                let safe = safe_step(v, s, m);
+                if !safe.is_finite() {
+                    return safe;
+                }
+                let h_try = 4.0 * safe;
+                let m_eff = (amp * ddf + k3 * h_try).max(0.0) + beta_m;
+                let h2 = safe_step(v, s, m_eff);
+                safe.max(h2.min(h_try))
+            };
+            let mut step = match via {
+                Via::Wall(k) => wall_step(g, gs, gm, r.edges[k].n[1].abs() * m_h),
+                _ => safe_step(g, gs, gm),
+            };
             for j in 0..nv {
-                let (_, v, s, m) = edge(j);
+                let (k, v, s, m) = edge(j);
                 if step.is_finite() && v + s * step - 0.5 * m * step * step > 0.0 {
                     continue;
                 }
-                step = step.min(safe_step(v, s, m));
+                step = step.min(wall_step(v, s, m, r.edges[k].n[1].abs() * m_h));
             }
             for &(v, s, m) in &caps[..ncaps] {
                 if step.is_finite() && v + s * step - 0.5 * m * step * step > 0.0 {

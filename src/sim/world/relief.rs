@@ -78,6 +78,8 @@ pub struct RayWaves {
     pub slope_bound: f64,
     /// Σ wᵢωᵢ²: bound on |f''(t)| along the ray.
     pub curvature_bound: f64,
+    /// Σ wᵢ|ωᵢ|³: bound on the third derivative of f along the ray.
+    pub cubic_bound: f64,
 }
 
 impl RayWaves {
@@ -162,7 +164,7 @@ impl ReliefField {
         let mut psi = [0.0; WAVES];
         let mut omega = [0.0; WAVES];
         let mut wk = [[0.0; 3]; WAVES];
-        let (mut sb, mut cb) = (0.0, 0.0);
+        let (mut sb, mut cb, mut kb) = (0.0, 0.0, 0.0);
         for i in 0..WAVES {
             let k = self.k[i];
             wk[i] = [
@@ -174,6 +176,7 @@ impl ReliefField {
             omega[i] = (k[0] * d.x + k[1] * d.y + k[2] * d.z) * inv;
             sb += self.weight[i] * omega[i].abs();
             cb += self.weight[i] * omega[i] * omega[i];
+            kb += self.weight[i] * (omega[i] * omega[i] * omega[i]).abs();
         }
         RayWaves {
             psi,
@@ -182,6 +185,7 @@ impl ReliefField {
             wk,
             slope_bound: sb,
             curvature_bound: cb,
+            cubic_bound: kb,
         }
     }
 
