@@ -2,8 +2,10 @@
 //! 110 m cross-cuts (~650 m of arched roadway, 5 m × 4 m, relief, pipes, roof bolts, niches,
 //! targets), cast with the OS1-128 × 1024 pattern from points along the corridors.
 //!
-//! `cargo bench --bench raycast` reports rays/s on one core (`cast/os1_rays_one_core`) and a
-//! whole OS1-128 × 1024 scan on the rayon pool (`scan/os1_128x1024`).
+//! `cargo bench --bench raycast` reports rays/s on one core (`cast/os1_rays_one_core`, the
+//! default mesh caster), the same through the analytic caster
+//! (`cast/os1_rays_one_core_analytic`), and a whole OS1-128 × 1024 scan on the rayon pool
+//! (`scan/os1_128x1024`).
 
 use std::hint::black_box;
 
@@ -137,6 +139,23 @@ fn bench(c: &mut Criterion) {
             let mut sum = 0.0;
             for d in &dirs[col0 * 128..(col0 + 64) * 128] {
                 if let Some(h) = w.cast(&o, d, 100.0) {
+                    sum += h.range;
+                }
+            }
+            black_box(sum)
+        })
+    });
+    let analytic = World::build_analytic(&toml::from_str(SCENE).expect("bench scene parses"), 42)
+        .expect("bench scene builds");
+    let mut k = 0usize;
+    group.bench_function("os1_rays_one_core_analytic", |b| {
+        b.iter(|| {
+            let (o, _) = st[k % st.len()];
+            let col0 = (k * 97) % (1024 - 64);
+            k += 1;
+            let mut sum = 0.0;
+            for d in &dirs[col0 * 128..(col0 + 64) * 128] {
+                if let Some(h) = analytic.cast(&o, d, 100.0) {
                     sum += h.range;
                 }
             }

@@ -108,7 +108,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 fn analytic_caster_agrees_with_the_mesh_caster() {
     let spec: NetworkSpec = toml::from_str(SCENE).expect("scene parses");
     let mesh = MeshWorld::build(&spec, 11).expect("mesh world builds");
-    let world = World::build(&spec, 11).expect("world builds");
+    let world = World::build_analytic(&spec, 11).expect("world builds");
     eprintln!(
         "mesh: {} triangles; analytic world: {} solid triangles",
         mesh.triangle_count(),

@@ -341,7 +341,7 @@ impl World {
     /// `self.spaces[i].depth(p) > margin` (as `Piece::inside`, with the end planes' scale
     /// cached).
     #[inline]
-    fn inside_region(&self, i: usize, p: &Vector3<f64>, margin: f64) -> bool {
+    pub(super) fn inside_region(&self, i: usize, p: &Vector3<f64>, margin: f64) -> bool {
         let piece = match &self.spaces[i] {
             Space::Air(air) => return air.depth(p) > margin,
             Space::Piece(piece) => piece,

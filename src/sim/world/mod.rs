@@ -95,6 +95,8 @@ pub struct World {
     origin: Vector3<f64>,
     /// Clutter and buildings (None if there are none).
     solids: Option<TriMesh>,
+    /// The full mesh of the mesh caster (see `build`); None: the analytic caster.
+    mesh_caster: Option<(TriMesh, Vec<TriInfo>)>,
     infos: Vec<TriInfo>,
     sections: Vec<Section>,
     spaces: Vec<Space>,
@@ -109,7 +111,23 @@ pub struct World {
 impl World {
     /// Validates the spec and builds the geometry. The seed draws the wall relief. Errors are
     /// [`SpecError`]s (downcast to get the field path) with the offending key named.
+    ///
+    /// The rays are cast through the mesh of every surface (still the faster caster, see
+    /// `cast.rs`); with `MINENAV_CASTER=analytic` in the environment the world is built as by
+    /// [`World::build_analytic`] instead.
     pub fn build(spec: &NetworkSpec, seed: u64) -> anyhow::Result<World> {
+        if std::env::var_os("MINENAV_CASTER").is_some_and(|v| v == "analytic") {
+            return Self::build_analytic(spec, seed);
+        }
+        let (mut world, full) = Self::build_parts(spec, seed, true)?;
+        world.mesh_caster = full;
+        Ok(world)
+    }
+
+    /// As [`World::build`], casting the regions analytically (exact relief surfaces, no
+    /// roadway mesh; slower today on the benches, kept to check against and to improve).
+    #[doc(hidden)]
+    pub fn build_analytic(spec: &NetworkSpec, seed: u64) -> anyhow::Result<World> {
         Ok(Self::build_parts(spec, seed, false)?.0)
     }
 
@@ -180,6 +198,7 @@ impl World {
             id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             origin,
             solids,
+            mesh_caster: None,
             infos: solid_infos,
             sections: built.sections,
             spaces: built.spaces,
@@ -259,9 +278,12 @@ impl World {
         &self.targets
     }
 
-    /// Number of triangles in the solids' mesh (clutter, buildings; the regions are analytic).
+    /// Number of triangles in the mesh the caster uses (the solids' only, for the analytic
+    /// caster).
     pub fn triangle_count(&self) -> usize {
-        self.infos.len()
+        self.mesh_caster
+            .as_ref()
+            .map_or(self.infos.len(), |(_, infos)| infos.len())
     }
 
     /// True if p is in free space: inside a roadway, niche or the surface's air (relief
@@ -345,6 +367,9 @@ impl World {
         max_range: f64,
         decoys: bool,
     ) -> Option<Hit> {
+        if let Some((mesh, infos)) = &self.mesh_caster {
+            return reference::mesh_cast(self, mesh, infos, origin, dir, max_range, decoys);
+        }
         let mut limit = max_range;
         let mut sphere_hit: Option<Hit> = None;
         for s in &self.spheres {

@@ -47,7 +47,30 @@ impl MeshWorld {
         max_range: f64,
         decoys: bool,
     ) -> Option<Hit> {
-        let w = &self.world;
+        mesh_cast(
+            &self.world,
+            &self.mesh,
+            &self.infos,
+            origin,
+            dir,
+            max_range,
+            decoys,
+        )
+    }
+}
+
+/// The mesh caster (also what `World::cast_with` runs when the world was built with
+/// `MINENAV_MESH_CASTER=1`, for A/B timing).
+pub(super) fn mesh_cast(
+    w: &World,
+    mesh: &TriMesh,
+    infos: &[TriInfo],
+    origin: &Vector3<f64>,
+    dir: &Vector3<f64>,
+    max_range: f64,
+    decoys: bool,
+) -> Option<Hit> {
+    {
         let mut limit = max_range;
         let mut sphere_hit: Option<Hit> = None;
         for s in &w.spheres {
@@ -75,18 +98,20 @@ impl MeshWorld {
             let o = local + dir * t0;
             let ray = Ray::new(PVec::new(o.x as f32, o.y as f32, o.z as f32), d);
             let Some((tri, toi)) =
-                CompositeShapeRef(&self.mesh).cast_local_ray(&ray, (limit - t0) as f32, true)
+                CompositeShapeRef(mesh).cast_local_ray(&ray, (limit - t0) as f32, true)
             else {
                 return sphere_hit;
             };
             let t = t0 + toi as f64;
-            let info = &self.infos[tri as usize];
+            let info = &infos[tri as usize];
             if info.space != NO_SPACE {
                 let p = origin + dir * t;
                 let own = info.space as usize;
-                let inside_other = w.grid.candidates(&p).any(|i| {
-                    i != own && w.spaces[i].depth(&p, &w.sections, &w.relief) > INSIDE_MARGIN
-                });
+                // (`depth > INSIDE_MARGIN`, skipping the relief where the nominal depth decides)
+                let inside_other = w
+                    .grid
+                    .candidates(&p)
+                    .any(|i| i != own && w.inside_region(i, &p, INSIDE_MARGIN));
                 if inside_other {
                     t0 = t + PASS_THROUGH_STEP;
                     if t0 >= limit {
