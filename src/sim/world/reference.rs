@@ -1,7 +1,8 @@
-//! The mesh ray caster the analytic one replaced, kept to check it against (tests, benches):
-//! the roadways' tubes, caps and the ground meshed at `mesh_step_m` with the relief baked into
-//! the vertices, one parry3d BVH, and a pass-through of every rock hit that lies inside another
-//! region. Slow (a BVH of ~10⁵–10⁶ triangles); not used by the simulator.
+//! The mesh ray caster, the simulator's default (`World::build`): the roadways' tubes, caps
+//! and the ground meshed at `mesh_step_m` with the relief baked into the vertices, clutter and
+//! buildings, one parry3d BVH, and a pass-through of every rock hit that lies inside another
+//! region. `MeshWorld` pairs a world with this mesh explicitly, to check the analytic caster
+//! against it.
 
 use nalgebra::Vector3;
 use parry3d::math::Vector as PVec;
