@@ -158,6 +158,17 @@ pub fn estimator_config(
                 }
             })
             .collect();
+        // The target detector's noise model is the LiDARs' range noise (the noisiest one).
+        if let Some(sigma) = s
+            .sensors
+            .lidars
+            .iter()
+            .map(|l| l.range_noise_m)
+            .reduce(f64::max)
+            .filter(|&v| v > 0.0)
+        {
+            c.target_detection.range_sigma_m = sigma;
+        }
     }
     c.targets = beacons
         .tags
