@@ -365,17 +365,15 @@ impl World {
         self.cast_with(origin, dir, max_range, true)
     }
 
-    /// As [`World::cast`]; `decoys` says whether the decoy spheres are present.
-    pub fn cast_with(
+    /// The nearest target or decoy sphere within `max_range` (decoys only if `decoys`), and the
+    /// range to search the rest of the world up to (the sphere's, or `max_range`).
+    pub(super) fn nearest_sphere(
         &self,
         origin: &Vector3<f64>,
         dir: &Vector3<f64>,
         max_range: f64,
         decoys: bool,
-    ) -> Option<Hit> {
-        if let Some((mesh, infos)) = &self.mesh_caster {
-            return reference::mesh_cast(self, mesh, infos, origin, dir, max_range, decoys);
-        }
+    ) -> (f64, Option<Hit>) {
         let mut limit = max_range;
         let mut sphere_hit: Option<Hit> = None;
         for s in &self.spheres {
@@ -396,6 +394,21 @@ impl World {
                 });
             }
         }
+        (limit, sphere_hit)
+    }
+
+    /// As [`World::cast`]; `decoys` says whether the decoy spheres are present.
+    pub fn cast_with(
+        &self,
+        origin: &Vector3<f64>,
+        dir: &Vector3<f64>,
+        max_range: f64,
+        decoys: bool,
+    ) -> Option<Hit> {
+        if let Some((mesh, infos)) = &self.mesh_caster {
+            return reference::mesh_cast(self, mesh, infos, origin, dir, max_range, decoys);
+        }
+        let (limit, sphere_hit) = self.nearest_sphere(origin, dir, max_range, decoys);
         let rock = self.cast_regions(origin, dir, limit);
         let rock_t = rock.map_or(limit, |h| h.t);
         if let Some(mesh) = &self.solids {

@@ -12,7 +12,7 @@ use parry3d::shape::{CompositeShapeRef, TriMesh};
 use super::build::{NO_SPACE, TriInfo};
 use super::space::INSIDE_MARGIN;
 use super::spec::NetworkSpec;
-use super::{Hit, HitObject, World, object_of, ray_sphere};
+use super::{Hit, World, object_of};
 
 /// After passing through a surface that is not one (a junction's wall), the ray restarts this
 /// far beyond it.
@@ -60,8 +60,8 @@ impl MeshWorld {
     }
 }
 
-/// The mesh caster (also what `World::cast_with` runs when the world was built with
-/// `MINENAV_MESH_CASTER=1`, for A/B timing).
+/// The mesh caster: what `World::cast_with` runs for a world from `World::build` (the default;
+/// `World::build_analytic` / `MINENAV_CASTER=analytic` give the analytic caster instead).
 pub(super) fn mesh_cast(
     w: &World,
     mesh: &TriMesh,
@@ -72,26 +72,7 @@ pub(super) fn mesh_cast(
     decoys: bool,
 ) -> Option<Hit> {
     {
-        let mut limit = max_range;
-        let mut sphere_hit: Option<Hit> = None;
-        for s in &w.spheres {
-            if !decoys && matches!(s.object, HitObject::Decoy(_)) {
-                continue;
-            }
-            if let Some(t) = ray_sphere(origin, dir, &s.centre, s.radius)
-                && t < limit
-            {
-                limit = t;
-                let n = (origin + dir * t - s.centre) / s.radius;
-                sphere_hit = Some(Hit {
-                    range: t,
-                    reflectivity: s.reflectivity,
-                    cos_incidence: n.dot(dir).abs(),
-                    retro: true,
-                    object: s.object,
-                });
-            }
-        }
+        let (limit, sphere_hit) = w.nearest_sphere(origin, dir, max_range, decoys);
         let local = origin - w.origin;
         let d = PVec::new(dir.x as f32, dir.y as f32, dir.z as f32);
         let mut t0 = 0.0;
