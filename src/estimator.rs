@@ -493,7 +493,7 @@ impl Estimator {
                 fallback("no usable GNSS fix during the static period".into())
             }
             PositionSource::Gnss => {
-                let p = gnss.iter().sum::<Vector3<f64>>() / gnss.len() as f64;
+                let p = self.start_position(); // the mean fix
                 (p, cfg_cov, report("gnss", &p, &cfg_cov))
             }
             PositionSource::Target if !self.cfg.enable.targets => {
