@@ -37,6 +37,10 @@ pub const NO_SPACE: u32 = u32::MAX;
 pub struct TriInfo {
     /// The region whose boundary this triangle is (NO_SPACE for solids).
     pub space: u32,
+    /// Another region's bounds reach this triangle: a hit on it is a real surface only if it
+    /// lies in no other region (a junction's walls, a niche's opening are not). False for
+    /// solids and for the (most) triangles no other region comes near.
+    pub shared: bool,
     pub kind: SurfaceKind,
     pub reflectivity: f32,
     /// Unit normal (either side).
@@ -229,6 +233,7 @@ impl Mesh {
         self.triangles.push([a, b, c]);
         self.infos.push(TriInfo {
             space,
+            shared: space != NO_SPACE,
             kind,
             reflectivity: refl as f32,
             normal: [n.x as f32, n.y as f32, n.z as f32],
@@ -326,7 +331,7 @@ fn mesh_tube(
         Space::Air(_) => return,
     };
     let section = &ctx.sections[first.section];
-    let ring = section.ring(ctx.step);
+    let ring = section.ring(ctx.step, false);
     let nr = ring.len() as u32;
     let max_y = ring.iter().fold(0.0f64, |a, v| a.max(v.y.abs()));
     let mut prev_ring: Option<u32> = None;
@@ -390,13 +395,18 @@ fn mesh_tube(
 }
 
 /// A rock face closing a piece at u = 0 or 1: concentric rings shrinking towards the
-/// section's centroid, relief along the roadway axis.
+/// section's centroid, relief along the roadway axis. The boundary is the tube's last ring
+/// (`nr` vertices from `boundary`, its floor one edge); the inner rings have the floor split
+/// too, so that the cap's relief is sampled every `step` across it.
 fn mesh_cap(m: &mut Mesh, ctx: &Ctx, space: usize, u: f64, boundary: u32, nr: u32, refl: f64) {
     let Space::Piece(piece) = &ctx.spaces[space] else {
         return;
     };
     let section = &ctx.sections[piece.section];
-    let ring = section.ring(ctx.step);
+    let ring = section.ring(ctx.step, true);
+    let n = ring.len() as u32;
+    // The split ring is the tube's ring with the floor's inner vertices 1..floor inserted.
+    let floor = n + 1 - nr;
     let c = section.centroid();
     let reach = ring.iter().fold(0.0f64, |a, v| {
         a.max(((v.y - c[0]).powi(2) + (v.h - c[1]).powi(2)).sqrt())
@@ -405,7 +415,10 @@ fn mesh_cap(m: &mut Mesh, ctx: &Ctx, space: usize, u: f64, boundary: u32, nr: u3
     // Inward axis: into the piece.
     let sign = if u == 0.0 { 1.0 } else { -1.0 };
     let axis = Vector3::new(piece.d[0], piece.d[1], 0.0) * sign;
-    let mut outer = boundary;
+    let rock = |m: &mut Mesh, a: u32, b: u32, c: u32| {
+        m.triangle(a, b, c, space as u32, SurfaceKind::Rock, refl);
+    };
+    let mut outer: Option<u32> = None;
     for level in 1..levels {
         let s = 1.0 - level as f64 / levels as f64;
         let start = m.vertices.len() as u32;
@@ -417,34 +430,66 @@ fn mesh_cap(m: &mut Mesh, ctx: &Ctx, space: usize, u: f64, boundary: u32, nr: u3
                 .displacement(&p, piece.relief_amplitude, piece.relief_wavelength);
             m.vertex(p + axis * disp);
         }
-        for j in 0..nr {
-            let j1 = (j + 1) % nr;
-            m.quad(
-                outer + j,
-                outer + j1,
-                start + j1,
-                start + j,
-                space as u32,
-                SurfaceKind::Rock,
-                refl,
-            );
+        match outer {
+            Some(outer) => {
+                for j in 0..n {
+                    let j1 = (j + 1) % n;
+                    m.quad(
+                        outer + j,
+                        outer + j1,
+                        start + j1,
+                        start + j,
+                        space as u32,
+                        SurfaceKind::Rock,
+                        refl,
+                    );
+                }
+            }
+            None => {
+                // From the boundary: its floor edge (0 → 1) to the split floor 0..=floor, fanned
+                // from both ends; the other edges map one to one (boundary j ↔ split j + floor − 1).
+                let (o0, o1) = (boundary, boundary + 1);
+                let half = floor / 2;
+                for k in 1..=half {
+                    rock(m, o0, start + k, start + k - 1);
+                }
+                rock(m, o0, o1, start + half);
+                for k in half + 1..=floor {
+                    rock(m, o1, start + k, start + k - 1);
+                }
+                for j in 1..nr {
+                    let j1 = (j + 1) % nr;
+                    let (i, i1) = (j + floor - 1, if j1 == 0 { 0 } else { j1 + floor - 1 });
+                    m.quad(
+                        boundary + j,
+                        boundary + j1,
+                        start + i1,
+                        start + i,
+                        space as u32,
+                        SurfaceKind::Rock,
+                        refl,
+                    );
+                }
+            }
         }
-        outer = start;
+        outer = Some(start);
     }
     let p = piece.point(u, c[0], c[1]);
     let disp = ctx
         .relief
         .displacement(&p, piece.relief_amplitude, piece.relief_wavelength);
     let centre = m.vertex(p + axis * disp);
-    for j in 0..nr {
-        m.triangle(
-            outer + j,
-            outer + (j + 1) % nr,
-            centre,
-            space as u32,
-            SurfaceKind::Rock,
-            refl,
-        );
+    match outer {
+        Some(outer) => {
+            for j in 0..n {
+                rock(m, outer + j, outer + (j + 1) % n, centre);
+            }
+        }
+        None => {
+            for j in 0..nr {
+                rock(m, boundary + j, boundary + (j + 1) % nr, centre);
+            }
+        }
     }
 }
 
@@ -482,6 +527,50 @@ fn box_axes(b: &BoxSpec) -> (Vector3<f64>, [Vector3<f64>; 3]) {
             Vector3::new(0.0, 0.0, b.size_m[2] / 2.0),
         ],
     )
+}
+
+/// A wall triangle whose corners and centre all lie this deep inside one other region is
+/// dropped: it is a junction's wall or a niche's opening, never a surface. (Regions are convex
+/// prisms up to the smooth relief, so a triangle this deep at its corners is inside throughout.)
+const CULL_DEPTH: f64 = 0.02;
+
+/// Drops the region triangles that lie inside another region (see `CULL_DEPTH`), and clears
+/// `shared` on those whose box no other region's bounds overlap: the caster's
+/// inside-another-region test (which starts from the same bounds) could never pass them
+/// through, so it is skipped for them.
+fn cull_inner_walls(m: &mut Mesh, ctx: &Ctx) {
+    // f32 rounding of the mesh and of the hit point: a little slack on the triangle's box.
+    const SLACK: f64 = 0.01;
+    let mut keep = vec![true; m.triangles.len()];
+    for ((t, info), keep) in m.triangles.iter().zip(m.infos.iter_mut()).zip(&mut keep) {
+        if info.space == NO_SPACE {
+            continue;
+        }
+        let own = info.space as usize;
+        let corners = t.map(|v| m.vertices[v as usize]);
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for p in &corners {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k] - SLACK);
+                hi[k] = hi[k].max(p[k] + SLACK);
+            }
+        }
+        info.shared = ctx.grid.others_overlap(lo, hi, own);
+        if !info.shared {
+            continue;
+        }
+        let centre = (corners[0] + corners[1] + corners[2]) / 3.0;
+        *keep = !ctx.grid.candidates(&centre).any(|j| {
+            j != own
+                && [centre, corners[0], corners[1], corners[2]]
+                    .iter()
+                    .all(|p| ctx.spaces[j].depth(p, ctx.sections, ctx.relief) > CULL_DEPTH)
+        });
+    }
+    let mut k = keep.iter();
+    m.triangles.retain(|_| *k.next().unwrap_or(&true));
+    let mut k = keep.iter();
+    m.infos.retain(|_| *k.next().unwrap_or(&true));
 }
 
 /// Builds regions and meshes. The spec must have passed `validate()`. With `mesh_rock` false
@@ -669,6 +758,7 @@ pub fn build(spec: &NetworkSpec, relief: &ReliefField, mesh_rock: bool) -> anyho
             m.solid_box(c, ax, SurfaceKind::Building, b.reflectivity);
         }
     }
+    cull_inner_walls(&mut m, &ctx);
     Ok(Built {
         sections,
         spaces,

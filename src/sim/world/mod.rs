@@ -1,7 +1,7 @@
 //! The simulated mine: roadway geometry, ray casting, free-space queries.
 //!
 //! `World::build` turns the scenario's `[network]` table ([`spec::NetworkSpec`]) into
-//! free-space regions, triangle meshes (parry3d BVH) and analytic spheres (targets, decoys).
+//! free-space regions, triangle meshes (an obvhs CWBVH, `bvh.rs`) and analytic spheres (targets, decoys).
 //! Free space is the union of roadway pieces, niches and the surface's open air; a ray's first
 //! real surface is where it leaves that union, which is what makes junctions, crossings, niche
 //! openings and portals (see `space.rs`).
@@ -15,10 +15,11 @@
 //! where two regions' walls nearly coincide, but is still slower (~1.15 vs 1.5 M rays/s/core
 //! on benches/raycast.rs).
 //!
-//! The meshes are stored in f32 (parry3d's precision) relative to the network's centre, so over
+//! The meshes are stored in f32 (the BVH's precision) relative to the network's centre, so over
 //! a few km the rounding stays below 0.2 mm.
 
 pub mod build;
+pub mod bvh;
 #[doc(hidden)]
 pub mod cast;
 #[doc(hidden)]
@@ -29,12 +30,9 @@ pub mod space;
 pub mod spec;
 pub mod validate;
 
-use nalgebra::Vector3;
-use parry3d::math::Vector as PVec;
-use parry3d::query::Ray;
-use parry3d::shape::{CompositeShapeRef, TriMesh};
-
 use build::{RoadwayInfo, SpaceSurface, SurfaceKind, TriInfo};
+use bvh::TriBvh;
+use nalgebra::Vector3;
 use relief::ReliefField;
 use section::Section;
 use space::{Space, SpaceGrid};
@@ -100,10 +98,9 @@ pub struct World {
     /// World position of the solids' mesh coordinate origin.
     origin: Vector3<f64>,
     /// Clutter and buildings (None if there are none).
-    solids: Option<TriMesh>,
+    solids: Option<TriBvh<TriInfo>>,
     /// The full mesh of the mesh caster (see `build`); None: the analytic caster.
-    mesh_caster: Option<(TriMesh, Vec<TriInfo>)>,
-    infos: Vec<TriInfo>,
+    mesh_caster: Option<TriBvh<TriInfo>>,
     sections: Vec<Section>,
     spaces: Vec<Space>,
     surfaces: Vec<SpaceSurface>,
@@ -143,7 +140,7 @@ impl World {
         spec: &NetworkSpec,
         seed: u64,
         mesh_rock: bool,
-    ) -> anyhow::Result<(World, Option<(TriMesh, Vec<TriInfo>)>)> {
+    ) -> anyhow::Result<(World, Option<TriBvh<TriInfo>>)> {
         spec.validate()?;
         let relief = ReliefField::new(seed);
         let built = build::build(spec, &relief, mesh_rock)?;
@@ -171,17 +168,14 @@ impl World {
             hi = hi.sup(v);
         }
         let origin = ((lo + hi) * 0.5).map(|c| c.round());
-        let to_mesh = |vertices: &[Vector3<f64>], triangles: Vec<[u32; 3]>| {
-            let vertices: Vec<PVec> = vertices
-                .iter()
-                .map(|v| {
-                    let r = v - origin;
-                    PVec::new(r.x as f32, r.y as f32, r.z as f32)
-                })
-                .collect();
-            TriMesh::new(vertices, triangles)
-                .map_err(|e| anyhow::anyhow!("network: cannot build the triangle mesh: {e:?}"))
-        };
+        let vertices: Vec<[f32; 3]> = built
+            .vertices
+            .iter()
+            .map(|v| {
+                let r = v - origin;
+                [r.x as f32, r.y as f32, r.z as f32]
+            })
+            .collect();
         let (solid_tris, solid_infos): (Vec<[u32; 3]>, Vec<TriInfo>) = built
             .triangles
             .iter()
@@ -189,13 +183,9 @@ impl World {
             .filter(|(_, info)| info.space == build::NO_SPACE)
             .map(|(t, i)| (*t, *i))
             .unzip();
-        let solids = if solid_tris.is_empty() {
-            None
-        } else {
-            Some(to_mesh(&built.vertices, solid_tris)?)
-        };
-        let full = if mesh_rock && !built.triangles.is_empty() {
-            Some((to_mesh(&built.vertices, built.triangles)?, built.infos))
+        let solids = TriBvh::new(&vertices, &solid_tris, &solid_infos);
+        let full = if mesh_rock {
+            TriBvh::new(&vertices, &built.triangles, &built.infos)
         } else {
             None
         };
@@ -205,7 +195,6 @@ impl World {
             origin,
             solids,
             mesh_caster: None,
-            infos: solid_infos,
             sections: built.sections,
             spaces: built.spaces,
             surfaces: built.surfaces,
@@ -289,7 +278,8 @@ impl World {
     pub fn triangle_count(&self) -> usize {
         self.mesh_caster
             .as_ref()
-            .map_or(self.infos.len(), |(_, infos)| infos.len())
+            .or(self.solids.as_ref())
+            .map_or(0, TriBvh::len)
     }
 
     /// True if p is in free space: inside a roadway, niche or the surface's air (relief
@@ -405,33 +395,23 @@ impl World {
         max_range: f64,
         decoys: bool,
     ) -> Option<Hit> {
-        if let Some((mesh, infos)) = &self.mesh_caster {
-            return reference::mesh_cast(self, mesh, infos, origin, dir, max_range, decoys);
+        if let Some(mesh) = &self.mesh_caster {
+            return reference::mesh_cast(self, mesh, origin, dir, max_range, decoys);
         }
         let (limit, sphere_hit) = self.nearest_sphere(origin, dir, max_range, decoys);
         let rock = self.cast_regions(origin, dir, limit);
         let rock_t = rock.map_or(limit, |h| h.t);
-        if let Some(mesh) = &self.solids {
-            let o = origin - self.origin;
-            let ray = Ray::new(
-                PVec::new(o.x as f32, o.y as f32, o.z as f32),
-                PVec::new(dir.x as f32, dir.y as f32, dir.z as f32),
-            );
-            if let Some((tri, toi)) =
-                CompositeShapeRef(mesh).cast_local_ray(&ray, rock_t as f32, true)
-                && (toi as f64) < rock_t
-            {
-                let info = &self.infos[tri as usize];
-                let n = info.normal;
-                let cos = (n[0] as f64 * dir.x + n[1] as f64 * dir.y + n[2] as f64 * dir.z).abs();
-                return Some(Hit {
-                    range: toi as f64,
-                    reflectivity: info.reflectivity as f64,
-                    cos_incidence: cos,
-                    retro: false,
-                    object: object_of(info.kind),
-                });
-            }
+        if let Some(mesh) = &self.solids
+            && let Some((info, toi)) = mesh.cast(
+                self.mesh_point(origin),
+                f32_dir(dir),
+                0.0,
+                rock_t as f32,
+                |_, _| true,
+            )
+            && (toi as f64) < rock_t
+        {
+            return Some(solid_hit(&info, toi, dir));
         }
         let Some(hit) = rock else {
             return sphere_hit;
@@ -446,6 +426,34 @@ impl World {
             retro: false,
             object: object_of(kind),
         })
+    }
+}
+
+impl World {
+    /// A world point in the meshes' f32 frame.
+    #[inline]
+    fn mesh_point(&self, p: &Vector3<f64>) -> [f32; 3] {
+        let r = p - self.origin;
+        [r.x as f32, r.y as f32, r.z as f32]
+    }
+}
+
+#[inline]
+fn f32_dir(d: &Vector3<f64>) -> [f32; 3] {
+    [d.x as f32, d.y as f32, d.z as f32]
+}
+
+/// The hit on a meshed surface at `toi` along `dir`.
+#[inline]
+fn solid_hit(info: &TriInfo, toi: f32, dir: &Vector3<f64>) -> Hit {
+    let n = info.normal;
+    let cos = (n[0] as f64 * dir.x + n[1] as f64 * dir.y + n[2] as f64 * dir.z).abs();
+    Hit {
+        range: toi as f64,
+        reflectivity: info.reflectivity as f64,
+        cos_incidence: cos,
+        retro: false,
+        object: object_of(info.kind),
     }
 }
 

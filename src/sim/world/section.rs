@@ -20,7 +20,8 @@ pub struct Edge {
 pub struct RingVertex {
     pub y: f64,
     pub h: f64,
-    /// Inward unit normal along which relief displaces it (zero on the floor).
+    /// Inward direction along which relief displaces it, per metre of relief: the unit
+    /// normal, horizontal at the floor corners, zero on the floor.
     pub ny: f64,
     pub nh: f64,
 }
@@ -152,10 +153,12 @@ impl Section {
         &self.edges
     }
 
-    /// Perimeter vertices for mesh rings: every edge cut into pieces of at most `step` m.
-    /// Corner normals are the edge normals averaged, except the two floor corners, which take
-    /// the wall's normal (so relief moves them sideways and the floor stays flat).
-    pub fn ring(&self, step: f64) -> Vec<RingVertex> {
+    /// Perimeter vertices for mesh rings: every edge with relief cut into pieces of at most
+    /// `step` m, and the flat floor too if `split_floor` (a tube's floor needs no vertices
+    /// inside: a third fewer triangles for the ray caster; a cap's rings do, for its relief).
+    /// Corner normals are the edge normals averaged, except the two floor corners, which move
+    /// sideways along the floor to where the moved wall meets it (the floor stays flat).
+    pub fn ring(&self, step: f64, split_floor: bool) -> Vec<RingVertex> {
         let n = self.corners.len();
         let mut out = Vec::new();
         for i in 0..n {
@@ -163,10 +166,12 @@ impl Section {
             let b = self.corners[(i + 1) % n];
             let e = self.edges[i];
             let prev = self.edges[(i + n - 1) % n];
-            // Normal at corner a: shared by the previous edge and this one.
+            // Normal at corner a: shared by the previous edge and this one. A floor corner
+            // moves along the floor to where the wall, moved by r along its normal n, meets
+            // it: by r / n_y (the floor stays flat, and the corner is the exact one).
             let (ny, nh) = match (prev.relief, e.relief) {
-                (false, _) => (e.n[0], e.n[1]),
-                (_, false) => (prev.n[0], prev.n[1]),
+                (false, _) => (1.0 / e.n[0], 0.0),
+                (_, false) => (1.0 / prev.n[0], 0.0),
                 _ => {
                     let (sy, sh) = (prev.n[0] + e.n[0], prev.n[1] + e.n[1]);
                     let l = (sy * sy + sh * sh).sqrt();
@@ -180,7 +185,11 @@ impl Section {
                 nh,
             });
             let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-            let pieces = ((len / step).ceil() as usize).max(1);
+            let pieces = if e.relief || split_floor {
+                ((len / step).ceil() as usize).max(1)
+            } else {
+                1
+            };
             let (ny, nh) = if e.relief {
                 (e.n[0], e.n[1])
             } else {
@@ -318,15 +327,24 @@ mod tests {
     }
 
     #[test]
-    fn ring_floor_vertices_have_no_relief_normal_and_corners_point_sideways() {
+    fn ring_floor_is_one_piece_and_its_corners_point_sideways() {
         let s = Section::new(&spec(SectionShape::Rectangle), 0.5);
-        let ring = s.ring(0.5);
+        let ring = s.ring(0.5, false);
         let c0 = ring[0];
         assert_eq!((c0.y, c0.h), (-2.5, 0.0));
         assert!((c0.ny - 1.0).abs() < 1e-12 && c0.nh.abs() < 1e-12);
-        let mid_floor = ring[1];
-        assert_eq!((mid_floor.ny, mid_floor.nh), (0.0, 0.0));
-        // Perimeter 5 + 4 + 5 + 4 = 18 m in 0.5 m pieces.
-        assert_eq!(ring.len(), 36);
+        // The floor has no vertex inside: the next one is the other floor corner.
+        let c1 = ring[1];
+        assert_eq!((c1.y, c1.h), (2.5, 0.0));
+        assert!((c1.ny + 1.0).abs() < 1e-12 && c1.nh.abs() < 1e-12);
+        // Walls and roof 4 + 5 + 4 = 13 m in 0.5 m pieces, plus the floor's one.
+        assert_eq!(ring.len(), 27);
+        // Split, the floor's 5 m are 10 pieces: its inner vertices have no relief normal.
+        let split = s.ring(0.5, true);
+        assert_eq!(split.len(), 36);
+        assert_eq!((split[1].y, split[1].h), (-2.0, 0.0));
+        assert_eq!((split[1].ny, split[1].nh), (0.0, 0.0));
+        assert_eq!((split[10].y, split[10].h), (2.5, 0.0));
+        assert_eq!(&split[10..], &ring[1..]);
     }
 }

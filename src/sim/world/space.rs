@@ -257,6 +257,32 @@ impl SpaceGrid {
         }
     }
 
+    /// True if the bounds of some region other than `own` overlap the box [lo, hi].
+    pub fn others_overlap(&self, lo: [f64; 3], hi: [f64; 3], own: usize) -> bool {
+        let cell = |v: f64, min: f64, n: usize| {
+            ((v - min) / self.cell).floor().clamp(0.0, (n - 1) as f64) as usize
+        };
+        let (ix0, ix1) = (
+            cell(lo[0], self.min[0], self.nx),
+            cell(hi[0], self.min[0], self.nx),
+        );
+        let (iy0, iy1) = (
+            cell(lo[1], self.min[1], self.ny),
+            cell(hi[1], self.min[1], self.ny),
+        );
+        (iy0..=iy1).any(|iy| {
+            (ix0..=ix1).any(|ix| {
+                let c = iy * self.nx + ix;
+                self.items[self.starts[c] as usize..self.starts[c + 1] as usize]
+                    .iter()
+                    .any(|&i| {
+                        let (blo, bhi) = &self.boxes[i as usize];
+                        i as usize != own && (0..3).all(|k| lo[k] <= bhi[k] && hi[k] >= blo[k])
+                    })
+            })
+        })
+    }
+
     /// Regions whose bounds may contain p.
     #[inline]
     pub fn candidates(&self, p: &Vector3<f64>) -> impl Iterator<Item = usize> + '_ {
