@@ -1,19 +1,21 @@
 //! The simulated mine: roadway geometry, ray casting, free-space queries.
 //!
 //! `World::build` turns the scenario's `[network]` table ([`spec::NetworkSpec`]) into
-//! free-space regions, triangle meshes (an obvhs CWBVH, `bvh.rs`) and analytic spheres (targets, decoys).
+//! free-space regions, triangle meshes (an obvhs CWBVH, `bvh.rs`) and analytic spheres
+//! (targets, decoys).
 //! Free space is the union of roadway pieces, niches and the surface's open air; a ray's first
 //! real surface is where it leaves that union, which is what makes junctions, crossings, niche
 //! openings and portals (see `space.rs`).
 //!
 //! Two casters compute it. The default casts through one mesh of every surface (roadway tubes
 //! meshed at `mesh_step_m` with the relief baked into the vertices, caps, ground, clutter) and
-//! passes through each rock hit that lies inside another region (`reference.rs`). The analytic
+//! passes through each rock hit that lies inside another region (`reference.rs`); walls wholly
+//! inside another region are left out of the mesh at build. The analytic
 //! caster (`cast.rs`, `World::build_analytic` or `MINENAV_CASTER=analytic`) intersects the
 //! regions exactly, relief included, and keeps a BVH for the solids only; it agrees with the
 //! mesh to millimetres (tests/sim_world_caster_vs_mesh.rs) and has none of the mesh's leaks
-//! where two regions' walls nearly coincide, but is still slower (~1.15 vs 1.5 M rays/s/core
-//! on benches/raycast.rs).
+//! where two regions' walls nearly coincide, but is slower (~2.2 vs 4.9 M rays/s/core on
+//! benches/raycast.rs).
 //!
 //! The meshes are stored in f32 (the BVH's precision) relative to the network's centre, so over
 //! a few km the rounding stays below 0.2 mm.
