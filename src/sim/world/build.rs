@@ -245,6 +245,14 @@ impl Mesh {
         self.triangle(a, c, d, space, kind, refl);
     }
 
+    /// The rock quads between two rings of `n` vertices each, from `a` and from `b`.
+    fn rock_band(&mut self, a: u32, b: u32, n: u32, space: u32, refl: f64) {
+        for j in 0..n {
+            let j1 = (j + 1) % n;
+            self.quad(a + j, a + j1, b + j1, b + j, space, SurfaceKind::Rock, refl);
+        }
+    }
+
     /// A box from its centre, its three half-axes (orthogonal).
     fn solid_box(&mut self, c: Vector3<f64>, ax: [Vector3<f64>; 3], kind: SurfaceKind, refl: f64) {
         let mut v = [0u32; 8];
@@ -368,18 +376,7 @@ fn mesh_tube(
                 first_ring = start;
             }
             if let Some(prev) = prev_ring {
-                for j in 0..nr {
-                    let j1 = (j + 1) % nr;
-                    m.quad(
-                        prev + j,
-                        prev + j1,
-                        start + j1,
-                        start + j,
-                        space_index as u32,
-                        SurfaceKind::Rock,
-                        refl,
-                    );
-                }
+                m.rock_band(prev, start, nr, space_index as u32, refl);
             }
             prev_ring = Some(start);
             last_ring = start;
@@ -431,20 +428,7 @@ fn mesh_cap(m: &mut Mesh, ctx: &Ctx, space: usize, u: f64, boundary: u32, nr: u3
             m.vertex(p + axis * disp);
         }
         match outer {
-            Some(outer) => {
-                for j in 0..n {
-                    let j1 = (j + 1) % n;
-                    m.quad(
-                        outer + j,
-                        outer + j1,
-                        start + j1,
-                        start + j,
-                        space as u32,
-                        SurfaceKind::Rock,
-                        refl,
-                    );
-                }
-            }
+            Some(outer) => m.rock_band(outer, start, n, space as u32, refl),
             None => {
                 // From the boundary: its floor edge (0 → 1) to the split floor 0..=floor, fanned
                 // from both ends; the other edges map one to one (boundary j ↔ split j + floor − 1).
