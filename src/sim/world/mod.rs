@@ -14,7 +14,7 @@
 //! caster (`cast.rs`, `World::build_analytic` or `MINENAV_CASTER=analytic`) intersects the
 //! regions exactly, relief included, and keeps a BVH for the solids only; it agrees with the
 //! mesh to millimetres (tests/sim_world_caster_vs_mesh.rs) and has none of the mesh's leaks
-//! where two regions' walls nearly coincide, but is slower (~2.2 vs 4.9 M rays/s/core on
+//! where two regions' walls nearly coincide, but is slower (~2.2 vs 4.8 M rays/s/core on
 //! benches/raycast.rs).
 //!
 //! The meshes are stored in f32 (the BVH's precision) relative to the network's centre, so over
@@ -389,6 +389,13 @@ impl World {
         (limit, sphere_hit)
     }
 
+    /// A world point in the meshes' f32 frame.
+    #[inline]
+    fn mesh_point(&self, p: &Vector3<f64>) -> [f32; 3] {
+        let r = p - self.origin;
+        [r.x as f32, r.y as f32, r.z as f32]
+    }
+
     /// As [`World::cast`]; `decoys` says whether the decoy spheres are present.
     pub fn cast_with(
         &self,
@@ -428,15 +435,6 @@ impl World {
             retro: false,
             object: object_of(kind),
         })
-    }
-}
-
-impl World {
-    /// A world point in the meshes' f32 frame.
-    #[inline]
-    fn mesh_point(&self, p: &Vector3<f64>) -> [f32; 3] {
-        let r = p - self.origin;
-        [r.x as f32, r.y as f32, r.z as f32]
     }
 }
 
