@@ -2,10 +2,11 @@
 //! 110 m cross-cuts (~650 m of arched roadway, 5 m × 4 m, relief, pipes, roof bolts, niches,
 //! targets), cast with the OS1-128 × 1024 pattern from points along the corridors.
 //!
-//! `cargo bench --bench raycast` reports rays/s on one core (`cast/os1_rays_one_core`, the
-//! default mesh caster), the same through the analytic caster
-//! (`cast/os1_rays_one_core_analytic`), and a whole OS1-128 × 1024 scan on the rayon pool
-//! (`scan/os1_128x1024`).
+//! `cargo bench --bench raycast` reports rays/s on one core: one ray at a time through the
+//! default mesh caster (`cast/os1_rays_one_core`), the same rays a column at a time as the OS1
+//! model casts them, in packets (`cast/os1_fans_one_core`), one at a time through the analytic
+//! caster (`cast/os1_rays_one_core_analytic`); and a whole OS1-128 × 1024 scan on the rayon
+//! pool (`scan/os1_128x1024`).
 
 use std::hint::black_box;
 
@@ -141,6 +142,24 @@ fn bench(c: &mut Criterion) {
                 if let Some(h) = w.cast(&o, d, 100.0) {
                     sum += h.range;
                 }
+            }
+            black_box(sum)
+        })
+    });
+    // The same rays, each column's cast as fans of neighbouring beams (as the OS1 model does).
+    let mut k = 0usize;
+    let dirs_f64: Vec<Vector3<f64>> = dirs.clone();
+    let skip = [false; 128];
+    let mut hits = vec![None; 128];
+    group.bench_function("os1_fans_one_core", |b| {
+        b.iter(|| {
+            let (o, _) = st[k % st.len()];
+            let col0 = (k * 97) % (1024 - 64);
+            k += 1;
+            let mut sum = 0.0;
+            for col in dirs_f64[col0 * 128..(col0 + 64) * 128].chunks(128) {
+                w.cast_fan(&o, col, &skip, 100.0, true, &mut hits);
+                sum += hits.iter().flatten().map(|h| h.range).sum::<f64>();
             }
             black_box(sum)
         })

@@ -238,3 +238,79 @@ fn analytic_caster_agrees_with_the_mesh_caster() {
         "hits agree on what they hit"
     );
 }
+
+/// `World::cast_fan` (rays from one origin traced as packets) gives every ray what
+/// `World::cast_with` gives it alone: LiDAR-like columns of 128 beams at random azimuths and
+/// tilts, fans of random directions (mixed octants, so packets split), and skipped rays.
+/// Both use the same triangle test, so a ray that meets the same triangle gets the same bits.
+/// Where a ray meets two triangles at a shared edge (t within f32 rounding of each other) the
+/// packet, whose box test is a little more generous, may find the other one first: then the
+/// ranges agree to 10 µm. Anything else fails.
+#[test]
+fn fans_give_what_single_rays_give() {
+    let spec: NetworkSpec = toml::from_str(SCENE).expect("scene parses");
+    let world = World::build(&spec, 11).expect("world builds");
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let (mut rays, mut hits, mut exact) = (0, 0, 0);
+    let mut fans = 0;
+    while fans < 600 {
+        let o = Vector3::new(
+            rng.random_range(-5.0..200.0),
+            rng.random_range(-45.0..120.0),
+            rng.random_range(-1.0..20.0),
+        );
+        // Underground mostly (nearly every ray hits there), one in ten above the surface.
+        if !world.is_free(&o) || (o.z > 12.0 && fans % 10 != 0) {
+            continue;
+        }
+        fans += 1;
+        let dirs: Vec<Vector3<f64>> = if fans % 2 == 0 {
+            // A column: 128 beams from +22.5° to −22.5°, the sensor tilted.
+            let az: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let tilt: f64 = rng.random_range(-0.3..0.3);
+            (0..128)
+                .map(|b| {
+                    let el = (22.5 - 45.0 * b as f64 / 127.0f64).to_radians() + tilt;
+                    Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+                })
+                .collect()
+        } else {
+            (0..20)
+                .map(|_| {
+                    let z: f64 = rng.random_range(-1.0..1.0);
+                    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let r = (1.0 - z * z).sqrt();
+                    Vector3::new(r * a.cos(), r * a.sin(), z)
+                })
+                .collect()
+        };
+        let skip: Vec<bool> = dirs.iter().map(|_| rng.random_bool(0.05)).collect();
+        let mut out = vec![None; dirs.len()];
+        world.cast_fan(&o, &dirs, &skip, 120.0, true, &mut out);
+        for ((d, &skip), fan) in dirs.iter().zip(&skip).zip(&out) {
+            rays += 1;
+            let single = if skip {
+                None
+            } else {
+                world.cast_with(&o, d, 120.0, true)
+            };
+            match (fan, single) {
+                (None, None) => {}
+                (Some(f), Some(s)) if (f.range - s.range).abs() <= 1e-5 && f.object == s.object => {
+                    hits += 1;
+                    exact += (f == &s) as usize;
+                }
+                (f, s) => panic!("origin {o:?} dir {d:?}: fan {f:?}, single ray {s:?}"),
+            }
+        }
+    }
+    eprintln!("{rays} rays in {fans} fans: {hits} hits, {exact} of them identical");
+    assert!(
+        hits * 10 > rays * 8,
+        "most rays hit something ({hits} of {rays})"
+    );
+    assert!(
+        exact * 1000 >= hits * 995,
+        "edge ties are rare: {exact} of {hits} identical"
+    );
+}

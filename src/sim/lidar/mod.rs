@@ -41,6 +41,7 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 
 use crate::sensors::{LidarPoint, LidarScan, TimeNs};
+use crate::sim::world::bvh::PACKET;
 use crate::sim::world::{Hit, World};
 use spec::{BodyBoxSpec, HAP_POINTS_PER_SECOND, LidarSpec};
 
@@ -207,28 +208,22 @@ impl Lidar {
         }
     }
 
-    /// Noise, range gate and dropout for one ray; writes the point if it survives.
+    /// Noise, range gate and dropout for one ray cast to `hit`; writes the point if it
+    /// survives. Draws the same randoms for every ray, hit or not, so one ray's outcome does
+    /// not shift the next one's noise.
     #[inline]
-    #[allow(clippy::too_many_arguments)]
-    fn ray(
+    fn point(
         &self,
-        world: &World,
-        t_g_l: &Isometry3<f64>,
+        hit: Option<Hit>,
         d_l: &Vector3<f64>,
         rng: &mut ChaCha8Rng,
-        options: ScanOptions,
         t_offset_ns: u32,
         ring: u16,
         out: &mut LidarPoint,
     ) {
-        // Draw the randoms for every ray, hit or not, so one ray's outcome does not shift the
-        // next one's noise.
         let noise: f64 = rng.sample(StandardNormal);
         let drop = rng.random::<f64>() < self.spec.dropout_probability;
-        let dir = t_g_l.rotation * d_l;
-        let origin = t_g_l.translation.vector;
-        let Some(hit) = world.cast_with(&origin, &dir, self.spec.max_range_m, options.decoys)
-        else {
+        let Some(hit) = hit else {
             return;
         };
         let r = hit.range + self.spec.range_noise_m * noise;
@@ -259,25 +254,32 @@ impl Lidar {
     ) {
         let t_off = (self.period_ns as i128 * j as i128 / self.columns as i128) as i64;
         let t_g_l = pose_at(t_start_ns + t_off) * self.t_i_l;
+        let origin = t_g_l.translation.vector;
         let base = j * self.beams;
-        for (b, slot) in out.iter_mut().enumerate() {
-            let d = self.directions[base + b].cast::<f64>();
-            if self.blocked[base + b] {
-                // Keep the RNG in step with unblocked rays.
-                let _: f64 = rng.sample(StandardNormal);
-                let _: f64 = rng.random();
-                continue;
+        // The column's beams fire together from one origin: cast them as fans of PACKET.
+        let mut dirs = [Vector3::zeros(); PACKET];
+        let mut hits = [None; PACKET];
+        for (k, out) in out.chunks_mut(PACKET).enumerate() {
+            let first = base + k * PACKET;
+            let n = out.len();
+            let blocked = &self.blocked[first..first + n];
+            for (d, d_l) in dirs.iter_mut().zip(&self.directions[first..first + n]) {
+                *d = t_g_l.rotation * d_l.cast::<f64>();
             }
-            self.ray(
-                world,
-                &t_g_l,
-                &d,
-                rng,
-                options,
-                t_off as u32,
-                b as u16,
-                slot,
+            world.cast_fan(
+                &origin,
+                &dirs[..n],
+                blocked,
+                self.spec.max_range_m,
+                options.decoys,
+                &mut hits[..n],
             );
+            // (A blocked ray has no hit: `point` still draws its randoms.)
+            for (i, slot) in out.iter_mut().enumerate() {
+                let d_l = self.directions[first + i].cast::<f64>();
+                let ring = (k * PACKET + i) as u16;
+                self.point(hits[i], &d_l, rng, t_off as u32, ring, slot);
+            }
         }
     }
 
@@ -299,26 +301,20 @@ impl Lidar {
             let line = k % HAP_LINES;
             let d = hap_direction(t, line);
             let t_g_l = pose_at(t) * self.t_i_l;
-            if body_blocks(
+            let blocked = body_blocks(
                 self.spec.body_box.as_ref(),
                 &self.t_i_l,
                 &d,
                 self.spec.max_range_m,
-            ) {
-                let _: f64 = rng.sample(StandardNormal);
-                let _: f64 = rng.random();
-                continue;
-            }
-            self.ray(
-                world,
-                &t_g_l,
-                &d,
-                rng,
-                options,
-                t_off as u32,
-                line as u16,
-                slot,
             );
+            let hit = if blocked {
+                None
+            } else {
+                let dir = t_g_l.rotation * d;
+                let origin = t_g_l.translation.vector;
+                world.cast_with(&origin, &dir, self.spec.max_range_m, options.decoys)
+            };
+            self.point(hit, &d, rng, t_off as u32, line as u16, slot);
         }
     }
 }

@@ -14,8 +14,10 @@
 //! caster (`cast.rs`, `World::build_analytic` or `MINENAV_CASTER=analytic`) intersects the
 //! regions exactly, relief included, and keeps a BVH for the solids only; it agrees with the
 //! mesh to millimetres (tests/sim_world_caster_vs_mesh.rs) and has none of the mesh's leaks
-//! where two regions' walls nearly coincide, but is slower (~2.2 vs 4.8 M rays/s/core on
-//! benches/raycast.rs).
+//! where two regions' walls nearly coincide, but is slower (~2.1 vs 4.7 M rays/s/core on
+//! benches/raycast.rs, one ray at a time). The OS1 model casts each column's beams, which
+//! share an origin, through `World::cast_fan`: the mesh caster traces them as packets of 8
+//! (`bvh.rs`), ~8 M rays/s/core.
 //!
 //! The meshes are stored in f32 (the BVH's precision) relative to the network's centre, so over
 //! a few km the rounding stays below 0.2 mm.
@@ -33,7 +35,7 @@ pub mod spec;
 pub mod validate;
 
 use build::{RoadwayInfo, SpaceSurface, SurfaceKind, TriInfo};
-use bvh::TriBvh;
+use bvh::{PACKET, TriBvh};
 use nalgebra::Vector3;
 use relief::ReliefField;
 use section::Section;
@@ -387,6 +389,41 @@ impl World {
             }
         }
         (limit, sphere_hit)
+    }
+
+    /// [`cast_with`](Self::cast_with) for rays that share `origin`: `out[i]` is the hit along
+    /// `dirs[i]` (None where `skip[i]`, a ray not cast). The mesh caster traces them as packets
+    /// of neighbouring rays, which is faster for a LiDAR column than one ray at a time.
+    pub fn cast_fan(
+        &self,
+        origin: &Vector3<f64>,
+        dirs: &[Vector3<f64>],
+        skip: &[bool],
+        max_range: f64,
+        decoys: bool,
+        out: &mut [Option<Hit>],
+    ) {
+        assert!(
+            skip.len() == dirs.len() && out.len() == dirs.len(),
+            "one result per ray"
+        );
+        let chunks = dirs.chunks(PACKET).zip(skip.chunks(PACKET));
+        for ((dirs, skip), out) in chunks.zip(out.chunks_mut(PACKET)) {
+            match &self.mesh_caster {
+                Some(mesh) => {
+                    reference::mesh_cast_fan(self, mesh, origin, dirs, skip, max_range, decoys, out)
+                }
+                None => {
+                    for ((d, &skip), out) in dirs.iter().zip(skip).zip(out) {
+                        *out = if skip {
+                            None
+                        } else {
+                            self.cast_with(origin, d, max_range, decoys)
+                        };
+                    }
+                }
+            }
+        }
     }
 
     /// A world point in the meshes' f32 frame.

@@ -7,7 +7,7 @@
 use nalgebra::Vector3;
 
 use super::build::TriInfo;
-use super::bvh::TriBvh;
+use super::bvh::{PACKET, TriBvh};
 use super::space::INSIDE_MARGIN;
 use super::spec::NetworkSpec;
 use super::{Hit, World, f32_dir, solid_hit};
@@ -58,19 +58,67 @@ pub(super) fn mesh_cast(
     decoys: bool,
 ) -> Option<Hit> {
     let (limit, sphere_hit) = w.nearest_sphere(origin, dir, max_range, decoys);
-    let real = |info: &TriInfo, t: f32| {
-        if !info.shared {
-            return true;
-        }
-        let p = origin + dir * t as f64;
-        let own = info.space as usize;
-        // (`depth > INSIDE_MARGIN`, skipping the relief where the nominal depth decides)
-        !w.grid
-            .candidates(&p)
-            .any(|i| i != own && w.inside_region(i, &p, INSIDE_MARGIN))
-    };
+    let real = |info: &TriInfo, t: f32| is_real(w, info, origin, dir, t);
     match mesh.cast(w.mesh_point(origin), f32_dir(dir), 0.0, limit as f32, real) {
         Some((info, t)) if (t as f64) < limit => Some(solid_hit(&info, t, dir)),
         _ => sphere_hit,
     }
+}
+
+/// [`mesh_cast`] for up to [`PACKET`] rays from one origin, traced as packets
+/// (`TriBvh::cast_fan`); `out[i]` is what `mesh_cast` gives `dirs[i]`, or None where
+/// `skip[i]`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn mesh_cast_fan(
+    w: &World,
+    mesh: &TriBvh<TriInfo>,
+    origin: &Vector3<f64>,
+    dirs: &[Vector3<f64>],
+    skip: &[bool],
+    max_range: f64,
+    decoys: bool,
+    out: &mut [Option<Hit>],
+) {
+    let n = dirs.len();
+    let mut limits = [0.0f64; PACKET];
+    let mut limits32 = [0.0f32; PACKET];
+    let mut spheres: [Option<Hit>; PACKET] = [None; PACKET];
+    let mut dirs32 = [[0.0f32; 3]; PACKET];
+    for i in 0..n {
+        dirs32[i] = f32_dir(&dirs[i]);
+        if !skip[i] {
+            let (limit, sphere) = w.nearest_sphere(origin, &dirs[i], max_range, decoys);
+            limits[i] = limit;
+            limits32[i] = limit as f32;
+            spheres[i] = sphere;
+        }
+    }
+    let mut hits = [None; PACKET];
+    mesh.cast_fan(
+        w.mesh_point(origin),
+        &dirs32[..n],
+        &limits32[..n],
+        |i, info, t| is_real(w, info, origin, &dirs[i], t),
+        &mut hits[..n],
+    );
+    for i in 0..n {
+        out[i] = match hits[i] {
+            Some((info, t)) if (t as f64) < limits[i] => Some(solid_hit(&info, t, &dirs[i])),
+            _ => spheres[i],
+        };
+    }
+}
+
+/// Whether a hit at `t` on `info` is a real surface: not a rock triangle inside another
+/// region (`depth > INSIDE_MARGIN`, skipping the relief where the nominal depth decides).
+#[inline]
+fn is_real(w: &World, info: &TriInfo, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f32) -> bool {
+    if !info.shared {
+        return true;
+    }
+    let p = origin + dir * t as f64;
+    let own = info.space as usize;
+    !w.grid
+        .candidates(&p)
+        .any(|i| i != own && w.inside_region(i, &p, INSIDE_MARGIN))
 }
