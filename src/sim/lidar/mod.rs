@@ -257,28 +257,28 @@ impl Lidar {
         let origin = t_g_l.translation.vector;
         let base = j * self.beams;
         // The column's beams fire together from one origin: cast them as fans of PACKET.
+        let mut dirs_l = [Vector3::zeros(); PACKET];
         let mut dirs = [Vector3::zeros(); PACKET];
         let mut hits = [None; PACKET];
         for (k, out) in out.chunks_mut(PACKET).enumerate() {
             let first = base + k * PACKET;
             let n = out.len();
-            let blocked = &self.blocked[first..first + n];
-            for (d, d_l) in dirs.iter_mut().zip(&self.directions[first..first + n]) {
-                *d = t_g_l.rotation * d_l.cast::<f64>();
+            for i in 0..n {
+                dirs_l[i] = self.directions[first + i].cast::<f64>();
+                dirs[i] = t_g_l.rotation * dirs_l[i];
             }
             world.cast_fan(
                 &origin,
                 &dirs[..n],
-                blocked,
+                &self.blocked[first..first + n],
                 self.spec.max_range_m,
                 options.decoys,
                 &mut hits[..n],
             );
             // (A blocked ray has no hit: `point` still draws its randoms.)
             for (i, slot) in out.iter_mut().enumerate() {
-                let d_l = self.directions[first + i].cast::<f64>();
                 let ring = (k * PACKET + i) as u16;
-                self.point(hits[i], &d_l, rng, t_off as u32, ring, slot);
+                self.point(hits[i], &dirs_l[i], rng, t_off as u32, ring, slot);
             }
         }
     }

@@ -170,7 +170,7 @@ impl<T: Copy> TriBvh<T> {
             p.negative[axis] = p.inv_hi[axis] < 0.0;
         }
         let mut best = [u32::MAX; PACKET];
-        let mut packet_tmax = p.tmax.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+        let mut packet_tmax = p.reach();
         let mut state = self.bvh.new_traversal(Vec3A::from_array(d0));
         let mut node;
         obvhs::traverse!(
@@ -190,7 +190,7 @@ impl<T: Copy> TriBvh<T> {
                     }
                 }
                 if improved {
-                    packet_tmax = p.tmax.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                    packet_tmax = p.reach();
                 }
             }
         );
@@ -317,6 +317,12 @@ impl Packet {
             }
         }
         hit_mask
+    }
+
+    /// How far the packet still reaches: the largest tmax of its rays.
+    #[inline(always)]
+    fn reach(&self) -> f32 {
+        self.tmax.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b))
     }
 
     /// t of every lane's ray with `tri` ([`moller_trumbore`]; INFINITY for a miss or t < 0).

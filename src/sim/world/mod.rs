@@ -407,22 +407,17 @@ impl World {
             skip.len() == dirs.len() && out.len() == dirs.len(),
             "one result per ray"
         );
+        let Some(mesh) = &self.mesh_caster else {
+            for ((d, &skip), out) in dirs.iter().zip(skip).zip(out) {
+                *out = (!skip)
+                    .then(|| self.cast_with(origin, d, max_range, decoys))
+                    .flatten();
+            }
+            return;
+        };
         let chunks = dirs.chunks(PACKET).zip(skip.chunks(PACKET));
         for ((dirs, skip), out) in chunks.zip(out.chunks_mut(PACKET)) {
-            match &self.mesh_caster {
-                Some(mesh) => {
-                    reference::mesh_cast_fan(self, mesh, origin, dirs, skip, max_range, decoys, out)
-                }
-                None => {
-                    for ((d, &skip), out) in dirs.iter().zip(skip).zip(out) {
-                        *out = if skip {
-                            None
-                        } else {
-                            self.cast_with(origin, d, max_range, decoys)
-                        };
-                    }
-                }
-            }
+            reference::mesh_cast_fan(self, mesh, origin, dirs, skip, max_range, decoys, out);
         }
     }
 
