@@ -19,7 +19,11 @@ fn propagation(c: &mut Criterion) {
         so3::exp(&Vector3::new(0.01, 0.02, 1.0)),
         Vector3::new(2.5, 1.0, 0.0),
     );
-    let noise = ProcessNoise::from_config(&ImuConfig::default(), &WheelConfig::default());
+    let noise = ProcessNoise::from_config(
+        &ImuConfig::default(),
+        &WheelConfig::default(),
+        &minenav::lidar::OdometryConfig::default(),
+    );
     let mut eskf = Eskf::new(x, Cov::identity() * 1e-4, mech, noise);
     let mut k = 0i64;
     let sample = |k: i64| ImuSample {

@@ -720,6 +720,8 @@ impl Config {
             ("blind_m", lo.blind_m),
             ("map_min_point_distance_m", lo.map_min_point_distance_m),
             ("degeneracy_threshold", lo.degeneracy_threshold),
+            ("map_drift_deg_per_sqrt_m", lo.map_drift_deg_per_sqrt_m),
+            ("map_drift_m_per_sqrt_m", lo.map_drift_m_per_sqrt_m),
         ] {
             check(
                 non_negative(v),

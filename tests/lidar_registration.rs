@@ -54,6 +54,8 @@ fn filter_at(p: Vector3<f64>, r: Matrix3<f64>, sigma_p: f64, sigma_th: f64) -> E
             gyro_bias_rw: 1e-10,
             accel_bias_rw: 1e-6,
             scale_rw: 1e-5,
+            map_rotation_rw: 1e-5,
+            map_translation_rw: 1e-3,
         },
     )
 }
@@ -177,4 +179,72 @@ fn a_featureless_corridor_does_not_move_the_state_along_its_axis() {
     );
     // … and its variance along the axis is the prior's.
     assert!((f.p[(idx::P, idx::P)] - 1.0).abs() < 1e-3);
+}
+
+/// The map is built from the filter's own pose, which is 0.1 m and 1° off in G. The LiDAR
+/// measures the vehicle against that map, which carries the same error: the update puts the
+/// vehicle right relative to the map, and the pose covariance it reports stays as unsure of
+/// where the vehicle is in G as before (the filter's own covariance, relative to the map, went
+/// from 2.9° to 0.06° before the start pose's error was kept).
+#[test]
+fn a_map_built_from_the_filters_own_pose_gives_no_fix_in_g() {
+    let cfg = OdometryConfig {
+        point_noise_m: 0.01,
+        ..OdometryConfig::default()
+    };
+    let (lo, hi) = (Vector3::new(-6.0, -4.0, -1.5), Vector3::new(8.0, 3.0, 2.5));
+    let world = box_points(lo, hi, 0.1);
+    let (p_a, r_a) = (
+        Vector3::new(0.0, 0.0, 0.2),
+        so3::exp(&Vector3::new(0.0, 0.0, 0.3)),
+    );
+    // The filter at A: off in G, and knowing it.
+    let p0 = p_a + Vector3::new(0.1, -0.05, 0.0);
+    let r0 = r_a * so3::exp(&Vector3::new(0.0, 0.0, 1f64.to_radians()));
+    let mut f = filter_at(p0, r0, 0.3, 0.05);
+    let heading_var = f.p[(idx::TH + 2, idx::TH + 2)];
+    f.start_map();
+    let mut map = VoxelMap::new(&cfg);
+    let (rm, tm) = f.x.map.pose_in_map(&f.x.nav.r, &f.x.nav.p);
+    for q in scan_from(&world, &p_a, &r_a) {
+        map.insert(&(rm * q.p + tm));
+    }
+    // The vehicle moves to B; the INS carries the same motion over, 3 cm and 0.3° wrong.
+    let (p_b, r_b) = (
+        p_a + Vector3::new(0.5, 0.2, 0.0),
+        r_a * so3::exp(&Vector3::new(0.0, 0.0, 0.1)),
+    );
+    let rel_r = r_a.transpose() * r_b;
+    let rel_p = r_a.transpose() * (p_b - p_a);
+    f.x.nav.p = p0 + r0 * rel_p + Vector3::new(0.03, 0.0, 0.0);
+    f.x.nav.r = r0 * rel_r * so3::exp(&Vector3::new(0.0, 0.0, 0.3f64.to_radians()));
+    let scan = scan_from(&box_points(lo, hi, 0.37), &p_b, &r_b);
+    let (outcome, stats) = register(&mut f, &map, &scan, &cfg);
+    assert!(
+        matches!(outcome, UpdateOutcome::Accepted { .. }),
+        "{outcome:?}"
+    );
+    // In the map, the vehicle is where it truly is relative to A: the map holds A at the pose
+    // it was built from.
+    let (r_m, p_m) = f.x.map.pose_in_map(&f.x.nav.r, &f.x.nav.p);
+    let got_r = r0.transpose() * r_m;
+    let got_p = r0.transpose() * (p_m - p0);
+    let (dp, dth) = (
+        (got_p - rel_p).norm(),
+        so3::log(&(rel_r.transpose() * got_r)).norm(),
+    );
+    let reported = f.pose_covariance()[(3 + 2, 3 + 2)];
+    println!(
+        "own map: {} matched; relative error {dp:.1e} m, {:.1e}°; heading σ {:.3}° → filter {:.3}°, reported {:.3}°",
+        stats.matched,
+        dth.to_degrees(),
+        heading_var.sqrt().to_degrees(),
+        f.p[(idx::TH + 2, idx::TH + 2)].sqrt().to_degrees(),
+        reported.sqrt().to_degrees()
+    );
+    assert!(dp < 5e-3, "relative position error {dp}");
+    assert!(dth < 1e-3, "relative attitude error {dth}");
+    // The filter is sure of where it is in the map, not of where it is in G.
+    assert!(f.p[(idx::TH + 2, idx::TH + 2)] < 1e-2 * heading_var);
+    assert!(reported > 0.99 * heading_var);
 }

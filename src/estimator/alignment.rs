@@ -225,7 +225,7 @@ impl Alignment {
         let (p0, p0_cov, lever, report) = self.resolve_start(cfg, &coarse.r_g_i, &attitude_cov_g);
         let p = prior(cfg, &coarse.r_g_i, &p0_cov, &attitude_cov_g, &lever);
         let mech = Mechanization::new(frame.clone(), cfg.enable.earth_rate);
-        let noise = ProcessNoise::from_config(&cfg.imu, &cfg.wheel);
+        let noise = ProcessNoise::from_config(&cfg.imu, &cfg.wheel, &cfg.lidar_odometry);
         let mut eskf = Eskf::new(
             State::new(p0, coarse.r_g_i, Vector3::zeros()),
             p,
@@ -323,6 +323,15 @@ fn prior(
     set(idx::BG, 3, imu.gyroscope_bias);
     set(idx::BA, 3, imu.accelerometer_bias);
     set(idx::S, 1, cfg.wheel.scale_factor_sigma);
+    // No LiDAR map yet (the first sweep starts one, `Eskf::start_map`): its block only has to
+    // be positive definite until then — a metre of its drift.
+    let lo = &cfg.lidar_odometry;
+    set(
+        idx::MR,
+        3,
+        lo.map_drift_deg_per_sqrt_m.to_radians().max(1e-7),
+    );
+    set(idx::MT, 3, lo.map_drift_m_per_sqrt_m.max(1e-7));
     p
 }
 

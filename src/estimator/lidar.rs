@@ -12,7 +12,7 @@
 
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
 use crate::config::Config;
-use crate::filter::{Eskf, UpdateOutcome, idx};
+use crate::filter::{Eskf, UpdateOutcome};
 use crate::ins::NavState;
 use crate::lidar::{
     Degeneracy, OdometryConfig, Plane, PointRejections, PointToPlane, PoseHistory, Preprocessor,
@@ -360,8 +360,11 @@ impl LidarOdometry {
             ..RegistrationStats::default()
         };
         let outcome = if self.map.is_empty() {
+            f.start_map();
             "map started"
         } else {
+            // The map's rotation error turns about the vehicle (see `filter::state`).
+            f.anchor_map_at(&f.x.nav.p.clone());
             self.planes.resize(points.len(), Plane::default());
             let mut model = PointToPlane::new(
                 &points,
@@ -392,7 +395,9 @@ impl LidarOdometry {
         if outcome == "not registered" {
             self.counters.map_reseeds += 1;
         }
-        let (r, t) = (f.x.nav.r, f.x.nav.p);
+        // Into the map's frame (not G): the map stays one rigid body whose error the filter
+        // estimates.
+        let (r, t) = f.x.map.pose_in_map(&f.x.nav.r, &f.x.nav.p);
         for q in &points {
             self.map.insert(&(r * q.p + t));
         }
@@ -445,7 +450,7 @@ impl LidarOdometry {
             sink(Keyframe {
                 t,
                 pose,
-                covariance: f.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned(),
+                covariance: f.pose_covariance(),
                 points: points
                     .iter()
                     .map(|q| [q.p.x as f32, q.p.y as f32, q.p.z as f32])

@@ -25,7 +25,7 @@ use crate::config::Config;
 use crate::earth::{EnuFrame, Geodetic};
 use crate::filter::wheel::{TickRejection, WheelOdometer, WheelSpeed};
 use crate::filter::zupt::{ZeroVelocity, ZeroVelocityDetector};
-use crate::filter::{Eskf, UpdateOutcome, idx, interpolate_sample};
+use crate::filter::{Eskf, UpdateOutcome, interpolate_sample};
 use crate::sensors::{
     GnssFix, ImuSample, LidarScan, Measurement, TargetBeacon, TimeNs, WheelTicks,
 };
@@ -693,7 +693,7 @@ pub(crate) fn estimate_of(f: &Eskf, s: &ImuSample, status: u32) -> PoseEstimate 
         pose: pose_of(&x.nav.p, &x.nav.r),
         velocity: x.nav.v,
         angular_rate: f.rate_relative_to_g(&s.gyro),
-        covariance: f.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned(),
+        covariance: f.pose_covariance(),
         status,
         aligned: status & status::NAVIGATING != 0,
     }

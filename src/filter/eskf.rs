@@ -6,6 +6,8 @@
 //!   δθ̇ = −[ω − b_g]× δθ − δb_g − n_g
 //!   δv̇ = −R [f − b_a]× δθ − R δb_a + (∂g/∂p) δp − 2 [ω_ie]× δv − R n_a
 //!   δḃ_g = n_bg,  δḃ_a = n_ba,  δṡ = n_s
+//!   δφ̇_m = n_φ |v|,  δρ̇_m = n_ρ |v|   (the local map's pose error wanders as the map is renewed:
+//!   a random walk per metre travelled, none while the vehicle stands)
 //! discretised per IMU interval with the exact attitude block `Exp(−(ω − b_g) dt)` and the
 //! second-order terms of the position and velocity rows.
 //!
@@ -15,9 +17,10 @@
 //! symmetric positive definite by construction. The χ² of the innovation follows from the same
 //! sums (Woodbury): rᵀ S⁻¹ r = rᵀ R⁻¹ r − ηᵀ (P⁻¹ + Λ)⁻¹ η.
 
-use super::state::{Cov, ErrorVec, N, State, idx};
+use super::state::{Cov, ErrorVec, MapFrame, N, State, idx};
 use crate::config::{ImuConfig, WheelConfig};
 use crate::ins::{ImuIncrement, Mechanization};
+use crate::lidar::OdometryConfig;
 use crate::math::so3;
 use crate::sensors::ImuSample;
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
@@ -47,17 +50,34 @@ pub struct ProcessNoise {
     pub gyro_bias_rw: f64,
     pub accel_bias_rw: f64,
     pub scale_rw: f64,
+    /// Random walk of the local map's rotation error, rad per √m travelled.
+    pub map_rotation_rw: f64,
+    /// Random walk of the local map's translation error, m per √m travelled.
+    pub map_translation_rw: f64,
 }
 
 impl ProcessNoise {
-    pub fn from_config(imu: &ImuConfig, wheel: &WheelConfig) -> Self {
+    pub fn from_config(imu: &ImuConfig, wheel: &WheelConfig, lidar: &OdometryConfig) -> Self {
         Self {
             gyro: imu.gyroscope_noise_density,
             accel: imu.accelerometer_noise_density,
             gyro_bias_rw: imu.gyroscope_random_walk,
             accel_bias_rw: imu.accelerometer_random_walk,
             scale_rw: wheel.scale_factor_random_walk,
+            map_rotation_rw: lidar.map_drift_deg_per_sqrt_m.to_radians(),
+            map_translation_rw: lidar.map_drift_m_per_sqrt_m,
         }
+    }
+
+    /// Variances of the map's rotation and translation errors over `metres` of travel. Kept
+    /// above a floor so that a map tied to the pose it was built from (a singular block)
+    /// leaves the covariance positive definite.
+    fn map_variances(&self, metres: f64) -> (f64, f64) {
+        const FLOOR: f64 = 1e-14;
+        (
+            (self.map_rotation_rw.powi(2) * metres).max(FLOOR),
+            (self.map_translation_rw.powi(2) * metres).max(FLOOR),
+        )
     }
 }
 
@@ -125,6 +145,47 @@ impl NormalEquations {
         self.rr += rr;
         self.rows += rows;
     }
+
+    /// Adds point-to-plane rows against the local map, summed by the caller over the pose part
+    /// (δp, δθ) as for [`Self::add_pose_block`]. Each row also depends on the map's pose
+    /// error: its full row is `[hᵀ, hᵀ S]` over (δp, δθ | δφ_m, δρ_m), with the same `S` for
+    /// every point (see [`map_coupling`]), so the 12×12 block follows from the 6×6 sums.
+    pub fn add_map_relative_block(
+        &mut self,
+        lambda: &Matrix6<f64>,
+        eta: &Vector6<f64>,
+        rr: f64,
+        rows: usize,
+        s: &Matrix6<f64>,
+    ) {
+        const _: () = assert!(idx::MT == idx::MR + 3);
+        self.add_pose_block(lambda, eta, rr, rows);
+        let ls = lambda * s;
+        let mut pm = self.lambda.fixed_view_mut::<6, 6>(idx::P, idx::MR);
+        pm += ls;
+        let mut mp = self.lambda.fixed_view_mut::<6, 6>(idx::MR, idx::P);
+        mp += ls.transpose();
+        let mut mm = self.lambda.fixed_view_mut::<6, 6>(idx::MR, idx::MR);
+        mm += s.transpose() * ls;
+        let mut em = self.eta.fixed_rows_mut::<6>(idx::MR);
+        em += s.transpose() * eta;
+    }
+}
+
+/// `S` with `∂h/∂(δφ_m, δρ_m) = ∂h/∂(δp, δθ) · S` for any point-to-plane residual h against
+/// the map, at the iterate `x`. With the map's error a turn δφ about the anchor c and a shift
+/// δρ, a map plane (n, q) moves to (Exp(δφ) n, Exp(δφ)(q − c) + c + δρ), so for the point
+/// R p + t: ∂h/∂δφ = (n × (R p + t − c))ᵀ and ∂h/∂δρ = −nᵀ. With the pose row
+/// [nᵀ, (p × Rᵀ n)ᵀ] that is S = [[ [t − c]×, −I ], [ −Rᵀ, 0 ]].
+pub fn map_coupling(x: &State) -> Matrix6<f64> {
+    let mut s = Matrix6::zeros();
+    s.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&so3::hat(&(x.nav.p - x.map.anchor)));
+    s.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(-Matrix3::identity()));
+    s.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&(-x.nav.r.transpose()));
+    s
 }
 
 /// A measurement model: fills the normal equations at a linearisation point.
@@ -162,6 +223,9 @@ pub struct Eskf {
     noise: ProcessNoise,
     last_good: (State, Cov),
     resets: u64,
+    /// Where the local map was started and the covariance of its offset in G then, (δφ, δρ)
+    /// about that point (see `start_map`).
+    map_start: Option<(Vector3<f64>, Matrix6<f64>)>,
 }
 
 impl Eskf {
@@ -173,6 +237,7 @@ impl Eskf {
             noise,
             last_good: (x, p),
             resets: 0,
+            map_start: None,
         }
     }
 
@@ -204,6 +269,7 @@ impl Eskf {
             f1: s1.accel - self.x.b_a,
         };
         let f_mat = self.transition(&inc);
+        let metres = self.x.nav.v.norm() * dt;
         self.x.nav = self.mech.propagate(&self.x.nav, &inc);
         // F P Fᵀ where only the first 9 rows of F (position, attitude, velocity) differ from
         // the identity: 45 % of the dense product's work.
@@ -214,7 +280,7 @@ impl Eskf {
         next.fixed_columns_mut::<9>(0)
             .copy_from(&(fp * f_top.transpose()));
         self.p = next;
-        self.add_process_noise(dt);
+        self.add_process_noise(dt, metres);
         if self.healthy() {
             self.last_good = (self.x, self.p);
         } else {
@@ -261,7 +327,8 @@ impl Eskf {
         m
     }
 
-    fn add_process_noise(&mut self, dt: f64) {
+    /// Process noise of an interval of `dt` seconds over which the vehicle moved `metres`.
+    fn add_process_noise(&mut self, dt: f64, metres: f64) {
         let n = &self.noise;
         let add = |p: &mut Cov, start: usize, len: usize, var: f64| {
             for i in start..start + len {
@@ -291,6 +358,77 @@ impl Eskf {
             n.accel_bias_rw * n.accel_bias_rw * dt,
         );
         add(&mut self.p, idx::S, 1, n.scale_rw * n.scale_rw * dt);
+        if metres > 0.0 {
+            let (rot, trans) = n.map_variances(metres);
+            add(&mut self.p, idx::MR, 3, rot);
+            add(&mut self.p, idx::MT, 3, trans);
+        }
+    }
+
+    /// Moves the anchor of the map's rotation error to `c` (the vehicle, before a LiDAR
+    /// update): the same map error is then (δφ, δρ − [c − c_old]× δφ), P ← J P Jᵀ.
+    pub fn anchor_map_at(&mut self, c: &Vector3<f64>) {
+        let d = so3::hat(&(c - self.x.map.anchor));
+        // Rows, then columns (J P, then (J P) Jᵀ).
+        let rows = d * self.p.fixed_rows::<3>(idx::MR);
+        let mut t = self.p.fixed_rows_mut::<3>(idx::MT);
+        t -= rows;
+        let cols = self.p.fixed_columns::<3>(idx::MR) * d.transpose();
+        let mut t = self.p.fixed_columns_mut::<3>(idx::MT);
+        t -= cols;
+        self.x.map.anchor = *c;
+    }
+
+    /// Starts a new local map at the current pose. The map is built from this pose, so it is
+    /// off in G by this pose's error: a map point inserted at q = R p + t is off by
+    /// δp + (R δθ) × (q − t). That offset is *considered*, not estimated: the state's map
+    /// error is the map's drift since now (zero, plus one metre of its random walk so that P
+    /// stays positive definite), and the start pose's covariance is kept to be added to every
+    /// reported pose covariance ([`Self::pose_covariance`]). Estimating the offset instead
+    /// (a map block correlated with the pose) leaves the heading to one weak signal, the
+    /// map-relative tilt rate against the Earth rate, which a map rebuilt as the vehicle
+    /// drives corrupts: on roadway-500m it turned a 0.006° heading error into 0.25° in 30 s.
+    pub fn start_map(&mut self) {
+        self.x.map = MapFrame {
+            anchor: self.x.nav.p,
+            ..Default::default()
+        };
+        // (δφ, δρ) of the map = (R δθ, δp) of the pose now.
+        let mut g = Matrix6::zeros();
+        g.fixed_view_mut::<3, 3>(0, 3).copy_from(&self.x.nav.r);
+        g.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&Matrix3::identity());
+        let pose = self.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned();
+        self.map_start = Some((self.x.nav.p, g * pose * g.transpose()));
+        let zero = SMatrix::<f64, 6, N>::zeros();
+        self.p.fixed_rows_mut::<6>(idx::MR).copy_from(&zero);
+        self.p
+            .fixed_columns_mut::<6>(idx::MR)
+            .copy_from(&zero.transpose());
+        let (rot, trans) = self.noise.map_variances(1.0);
+        for k in 0..3 {
+            self.p[(idx::MR + k, idx::MR + k)] = rot;
+            self.p[(idx::MT + k, idx::MT + k)] = trans;
+        }
+        self.last_good = (self.x, self.p);
+    }
+
+    /// Covariance of the pose (δp in G, δθ in I) in G: the filter's, relative to the local
+    /// map's start, plus the start pose's own error carried to where the vehicle is now (a
+    /// map turned by φ about c moves the vehicle by φ × (p − c) and turns it by Rᵀ φ).
+    pub fn pose_covariance(&self) -> Matrix6<f64> {
+        let own = self.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned();
+        let Some((c, start)) = &self.map_start else {
+            return own;
+        };
+        let mut j = Matrix6::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-so3::hat(&(self.x.nav.p - c))));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
+        j.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&self.x.nav.r.transpose());
+        own + j * start * j.transpose()
     }
 
     /// Iterated update with at most `max_iter` Gauss-Newton steps; with `gate`, a measurement
@@ -417,7 +555,11 @@ mod tests {
                 Vector3::new(2.0, 1.5, -0.2),
             )
         };
-        let noise = ProcessNoise::from_config(&ImuConfig::default(), &WheelConfig::default());
+        let noise = ProcessNoise::from_config(
+            &ImuConfig::default(),
+            &WheelConfig::default(),
+            &OdometryConfig::default(),
+        );
         Eskf::new(x, Cov::identity() * 1e-4, mech, noise)
     }
 
@@ -485,6 +627,8 @@ mod tests {
             (idx::BG, 3),
             (idx::BA, 3),
             (idx::S, 1),
+            (idx::MR, 3),
+            (idx::MT, 3),
         ];
         for &(r0, rn) in &blocks {
             for &(c0, cn) in &blocks {
@@ -687,7 +831,8 @@ mod tests {
         let noise_only = {
             let mut e = filter();
             e.p = Cov::zeros();
-            e.add_process_noise(0.01);
+            let metres = e.x.nav.v.norm() * 0.01;
+            e.add_process_noise(0.01, metres);
             e.p
         };
         dense += noise_only;
@@ -697,5 +842,115 @@ mod tests {
             "{}",
             (eskf.p - dense).amax()
         );
+    }
+
+    /// Where a map point q (in G) truly is, to first order in the error state: through the map's
+    /// error, Δq = δφ_m × (q − c) + δρ_m.
+    fn map_point_jacobian(x: &State, q: &Vector3<f64>) -> SMatrix<f64, 3, N> {
+        let mut j = SMatrix::<f64, 3, N>::zeros();
+        j.fixed_view_mut::<3, 3>(0, idx::MR)
+            .copy_from(&(-so3::hat(&(q - x.map.anchor))));
+        j.fixed_view_mut::<3, 3>(0, idx::MT)
+            .copy_from(&Matrix3::identity());
+        j
+    }
+
+    fn random_cov(seed: u64) -> Cov {
+        let mut state = seed;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let a = Cov::from_fn(|_, _| next() * 0.01);
+        a * a.transpose() + Cov::identity() * 1e-8
+    }
+
+    /// Moving the anchor changes how the map's error is written, not what it is: the
+    /// covariance of any map point, and its cross-covariance with the pose, stay the same.
+    #[test]
+    fn anchoring_the_map_elsewhere_keeps_every_map_points_uncertainty() {
+        let mut e = filter();
+        e.p = random_cov(7);
+        e.x.map.anchor = Vector3::new(-400.0, 250.0, 12.0);
+        let before = (e.x, e.p);
+        e.anchor_map_at(&Vector3::new(35.0, -18.0, -4.0));
+        assert_eq!(e.x.map.anchor, Vector3::new(35.0, -18.0, -4.0));
+        for q in [
+            Vector3::new(40.0, -20.0, -3.0),
+            Vector3::new(-1000.0, 5.0, 0.0),
+        ] {
+            let (j0, j1) = (
+                map_point_jacobian(&before.0, &q),
+                map_point_jacobian(&e.x, &q),
+            );
+            let (c0, c1) = (j0 * before.1 * j0.transpose(), j1 * e.p * j1.transpose());
+            assert!((c0 - c1).amax() <= 1e-9 * c0.amax(), "{c0} {c1}");
+            let pose = |p: &Cov, j: &SMatrix<f64, 3, N>| j * p.fixed_columns::<6>(idx::P);
+            assert!((pose(&before.1, &j0) - pose(&e.p, &j1)).amax() <= 1e-9 * c0.amax());
+        }
+        assert!(e.p.cholesky().is_some());
+    }
+
+    /// A map started at the pose: the state's map error restarts at zero (the map's drift from
+    /// now on), the start pose's own error is carried in the reported covariance, moved to
+    /// where the vehicle goes: a heading error at the start grows into a position error.
+    #[test]
+    fn a_map_started_at_the_pose_keeps_the_poses_error_in_the_reported_covariance() {
+        let mut e = filter();
+        for (k, sigma) in [0.1, 0.2, 0.05, 1e-3, 2e-3, 3e-3].iter().enumerate() {
+            e.p[(k, k)] = sigma * sigma;
+        }
+        let start = e.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned();
+        e.start_map();
+        assert_eq!(e.x.map.anchor, e.x.nav.p);
+        assert!(e.p.cholesky().is_some(), "P positive definite");
+        assert_eq!(e.p.fixed_view::<6, 6>(idx::P, idx::MR), Matrix6::zeros());
+        // Right at the start the report holds the pose's own covariance twice over (the
+        // filter's and the map's, which it will soon be tied to).
+        assert!((e.pose_covariance() - start * 2.0).amax() < 1e-15);
+        // 100 m on, with the filter's own pose pinned to the map (its covariance tiny), the
+        // start heading's variance σ²_ψ is a lateral position variance of σ²_ψ · (100 m)².
+        e.p.fixed_view_mut::<6, 6>(idx::P, idx::P)
+            .copy_from(&(Matrix6::identity() * 1e-12));
+        let up = e.x.nav.r.transpose() * Vector3::z();
+        let psi_var = (up.transpose() * start.fixed_view::<3, 3>(3, 3) * up)[0];
+        let east = Vector3::x() * 100.0;
+        e.x.nav.p += east;
+        let c = e.pose_covariance();
+        let north = Vector3::y();
+        let lateral = (north.transpose() * c.fixed_view::<3, 3>(0, 0) * north)[0];
+        let expect = start[(1, 1)] + psi_var * 1e4 + 1e-12;
+        assert!(
+            (lateral / expect - 1.0).abs() < 1e-9,
+            "{lateral} vs {expect}"
+        );
+        assert!(c.cholesky().is_some());
+    }
+
+    /// The map's pose error wanders with distance, not time: standing still adds nothing,
+    /// 100 m at 2 m/s add σ² · 100 m.
+    #[test]
+    fn the_map_error_grows_with_distance_not_time() {
+        let mut e = filter();
+        let rw = e.noise.map_rotation_rw;
+        let step = 10_000_000;
+        let sample = |k: i64| ImuSample {
+            t: k * step,
+            gyro: Vector3::zeros(),
+            accel: Vector3::new(0.0, 0.0, 9.8),
+        };
+        let drive = |e: &mut Eskf, speed: f64, steps: i64| {
+            let before = e.p[(idx::MR + 2, idx::MR + 2)];
+            for k in 0..steps {
+                e.x.nav.v = Vector3::new(speed, 0.0, 0.0);
+                e.propagate(&sample(k), &sample(k + 1));
+            }
+            e.p[(idx::MR + 2, idx::MR + 2)] - before
+        };
+        assert_eq!(drive(&mut e, 0.0, 1000), 0.0);
+        let grown = drive(&mut e, 2.0, 5000);
+        assert!((grown / (rw * rw * 100.0) - 1.0).abs() < 1e-6, "{grown}");
     }
 }

@@ -10,5 +10,6 @@ pub mod zupt;
 
 pub use eskf::{
     Eskf, MeasurementModel, NormalEquations, ProcessNoise, UpdateOutcome, interpolate_sample,
+    map_coupling,
 };
-pub use state::{Cov, ErrorVec, N, State, idx};
+pub use state::{Cov, ErrorVec, MapFrame, N, State, idx};

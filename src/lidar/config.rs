@@ -45,6 +45,12 @@ pub struct OdometryConfig {
     pub keyframe_angle_deg: f64,
     /// Without an accepted scan for this long the pose is flagged degraded, s.
     pub timeout_s: f64,
+    /// The local map is built from the filter's own poses and renewed as the vehicle drives
+    /// on, so it drifts from where it was started like any LiDAR odometry: a random walk of
+    /// this many degrees of rotation per √m travelled …
+    pub map_drift_deg_per_sqrt_m: f64,
+    /// … and this many metres of translation per √m.
+    pub map_drift_m_per_sqrt_m: f64,
 }
 
 impl Default for OdometryConfig {
@@ -68,6 +74,8 @@ impl Default for OdometryConfig {
             keyframe_distance_m: 1.0,
             keyframe_angle_deg: 10.0,
             timeout_s: 1.0,
+            map_drift_deg_per_sqrt_m: 0.001,
+            map_drift_m_per_sqrt_m: 0.001,
         }
     }
 }

@@ -1,10 +1,14 @@
 //! The point-to-plane measurement model of the iterated update (FAST-LIO2 eqs. 12–14; the
 //! paper's eqs. 13–17).
 //!
-//! A deskewed point p (in I at the sweep's end) lands at q = R p + t in G. Its residual against
-//! the plane n·x + d = 0 of its nearest map neighbours is h = n·q + d, and with
-//! R_true = R Exp(δθ): ∂h/∂δp = nᵀ, ∂h/∂δθ = −nᵀ R [p]× = (p × Rᵀn)ᵀ — six non-zeros per row,
-//! summed into a 6×6 block, never a 16-wide row.
+//! A deskewed point p (in I at the sweep's end) lands at q = R p + t in G, and at q_M in the
+//! local map's frame (the map stores its points there; `State::map` is its pose in G). Its
+//! residual against the plane n·x + d = 0 of its nearest map neighbours is h = n·q_M + d, and
+//! with n in G and R_true = R Exp(δθ): ∂h/∂δp = nᵀ, ∂h/∂δθ = −nᵀ R [p]× = (p × Rᵀn)ᵀ — six
+//! non-zeros per row, summed into a 6×6 block, never a 22-wide row. The same row times one
+//! 6×6 matrix is its dependence on the map's own pose error (`filter::map_coupling`): the map
+//! was built from earlier poses of this filter, so the LiDAR measures the vehicle against them,
+//! and over a long drive the INS (not the map) holds the heading.
 //!
 //! Iteration control as FAST-LIO2: the nearest planes are searched at the first iteration and
 //! again after a step that converged; in between, the stored planes are re-linearised at the new
@@ -20,8 +24,8 @@ use super::degeneracy::{Degeneracy, analyse};
 use super::plane::fit_plane;
 use super::voxel_map::{Neighbours, VoxelMap};
 use super::{OdometryConfig, SweepPoint};
-use crate::filter::{ErrorVec, MeasurementModel, NormalEquations, State, idx};
-use nalgebra::{Matrix6, Vector3, Vector6};
+use crate::filter::{ErrorVec, MeasurementModel, NormalEquations, State, idx, map_coupling};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -112,6 +116,20 @@ impl<'a> PointToPlane<'a> {
     }
 }
 
+/// ∂h/∂(δp, δθ) of a point p (in I) against a map plane of normal `n_m` (in the map), with
+/// `r_map` the map's rotation in G and `r_mi_t` = R_MIᵀ.
+#[inline]
+fn pose_row(
+    r_map: &Matrix3<f64>,
+    r_mi_t: &Matrix3<f64>,
+    n_m: &Vector3<f64>,
+    p: &Vector3<f64>,
+) -> Vector6<f64> {
+    let n = r_map * n_m;
+    let rot = p.cross(&(r_mi_t * n_m));
+    Vector6::new(n.x, n.y, n.z, rot.x, rot.y, rot.z)
+}
+
 /// One chunk: (re-)associate if searching, then sum the rows of the inliers.
 fn chunk(
     x: &State,
@@ -121,14 +139,16 @@ fn chunk(
     planes: &mut [Plane],
     search: bool,
 ) -> Sums {
-    let (r, t) = (x.nav.r, x.nav.p);
-    let r_t = r.transpose();
+    let (r_m, t_m) = x.map.pose_in_map(&x.nav.r, &x.nav.p);
+    // Normals found in the map turn into G for the rows: Rᵀ n_G = Rᵀ R_GM n_M = R_MIᵀ n_M.
+    let r_mt = r_m.transpose();
+    let map_r = x.map.r;
     let k = cfg.plane_neighbours;
     let max_d2 = cfg.max_neighbour_distance_m * cfg.max_neighbour_distance_m;
     let mut nb = Neighbours::default();
     let mut s = Sums::zero();
     for (pt, plane) in points.iter().zip(planes.iter_mut()) {
-        let q = r * pt.p + t;
+        let q = r_m * pt.p + t_m;
         if search {
             *plane = Plane::default();
             map.nearest(&q, k, &mut nb);
@@ -149,9 +169,7 @@ fn chunk(
         if !plane.valid {
             continue;
         }
-        let n = plane.normal;
-        let rot = pt.p.cross(&(r_t * n));
-        let row = Vector6::new(n.x, n.y, n.z, rot.x, rot.y, rot.z);
+        let row = pose_row(&map_r, &r_mt, &plane.normal, &pt.p);
         // r = z − h(x) with z = 0.
         s.lambda += row * row.transpose();
         s.eta -= row * h;
@@ -202,14 +220,20 @@ impl MeasurementModel for PointToPlane<'_> {
         let w = 1.0 / (self.cfg.point_noise_m * self.cfg.point_noise_m);
         let lambda = q.transpose() * total.lambda * q * w;
         let eta = q.transpose() * total.eta * w;
-        eq.add_pose_block(&lambda, &eta, total.rr * w, total.rows);
+        eq.add_map_relative_block(&lambda, &eta, total.rr * w, total.rows, &map_coupling(x));
         self.stats.degeneracy = Some(deg);
         true
     }
 
     fn converged(&mut self, step: &ErrorVec) -> bool {
-        let dp = step.fixed_rows::<3>(idx::P).amax();
-        let dth = step.fixed_rows::<3>(idx::TH).amax();
+        let dp = step
+            .fixed_rows::<3>(idx::P)
+            .amax()
+            .max(step.fixed_rows::<3>(idx::MT).amax());
+        let dth = step
+            .fixed_rows::<3>(idx::TH)
+            .amax()
+            .max(step.fixed_rows::<3>(idx::MR).amax());
         let small = dp < CONVERGED_TRANSLATION_M && dth < CONVERGED_ROTATION_RAD;
         if small {
             self.converged_steps += 1;
@@ -218,5 +242,53 @@ impl MeasurementModel for PointToPlane<'_> {
         // pose), keep the planes while the pose still moves.
         self.search = small;
         self.converged_steps >= 2
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::so3;
+
+    /// h of a point against a fixed map plane (normal and offset in the map), at state x.
+    fn h(x: &State, n_m: &Vector3<f64>, d_m: f64, p: &Vector3<f64>) -> f64 {
+        let (r, t) = x.map.pose_in_map(&x.nav.r, &x.nav.p);
+        n_m.dot(&(r * p + t)) + d_m
+    }
+
+    /// The row and its map part `row · S` against central differences of h over all 22
+    /// error-state coordinates, at a state with a map turned, shifted and anchored away from
+    /// both G's origin and the vehicle.
+    #[test]
+    fn rows_match_finite_differences_including_the_map_error() {
+        let mut x = State::new(
+            Vector3::new(812.0, -344.0, -21.0),
+            so3::exp(&Vector3::new(0.05, -0.1, 2.4)),
+            Vector3::new(2.0, 1.0, 0.0),
+        );
+        x.map.r = so3::exp(&Vector3::new(0.002, -0.001, 0.03));
+        x.map.t = Vector3::new(3.0, -2.0, 0.4);
+        x.map.anchor = Vector3::new(805.0, -340.0, -20.0);
+        let n_m = Vector3::new(0.3, -0.8, 0.2).normalize();
+        let d_m = -12.0;
+        let p = Vector3::new(7.0, -3.0, 1.5);
+        let (r_m, _) = x.map.pose_in_map(&x.nav.r, &x.nav.p);
+        let row = pose_row(&x.map.r, &r_m.transpose(), &n_m, &p);
+        let map_part = row.transpose() * map_coupling(&x);
+        for c in 0..crate::filter::N {
+            let mut dx = ErrorVec::zeros();
+            dx[c] = 1e-6;
+            let num =
+                (h(&x.boxplus(&dx), &n_m, d_m, &p) - h(&x.boxplus(&(-dx)), &n_m, d_m, &p)) / 2e-6;
+            let analytic = match c {
+                c if c < 6 => row[c],
+                c if (idx::MR..idx::MR + 6).contains(&c) => map_part[c - idx::MR],
+                _ => 0.0,
+            };
+            assert!(
+                (num - analytic).abs() < 1e-6,
+                "column {c}: numeric {num}, analytic {analytic}"
+            );
+        }
     }
 }
