@@ -145,7 +145,9 @@ fn configures_streaming_to_this_host_and_gets_the_ack() {
     let (hap, requests) = fake_hap(Behaviour::Answers, 2);
     let mut c = client(hap);
     let host = Ipv4Addr::new(192, 168, 1, 5);
-    let ack = c.configure_streaming(host, 57001, 58001, true).unwrap();
+    let ack = c
+        .configure_streaming(host, 57001, Some(58001), true)
+        .unwrap();
     assert_eq!((ack.ret_code, ack.error_key), (0, 0));
     let (seq, cmd, kv) = requests.recv().unwrap();
     assert_eq!(cmd, 0x0100);
@@ -165,6 +167,19 @@ fn configures_streaming_to_this_host_and_gets_the_ack() {
     assert_eq!(kv2.keys().copied().collect::<Vec<_>>(), [KEY_WORK_MODE]);
     let s = c.stats();
     assert_eq!((s.requests, s.sends, s.acks, s.failures), (2, 2, 2, 0));
+}
+
+#[test]
+fn without_an_imu_port_the_hap_is_told_to_send_no_imu_samples() {
+    let (hap, requests) = fake_hap(Behaviour::Answers, 1);
+    let mut c = client(hap);
+    c.configure_streaming(Ipv4Addr::LOCALHOST, 57001, None, true)
+        .unwrap();
+    let (_, _, kv) = requests.recv().unwrap();
+    assert!(!kv.contains_key(&KEY_IMU_HOST_IP), "{kv:?}");
+    assert_eq!(kv[&KEY_IMU_DATA_EN], [0], "IMU off, said explicitly");
+    assert_eq!(kv[&KEY_POINT_HOST_IP][..6], [127, 0, 0, 1, 0xa9, 0xde]);
+    assert_eq!(kv[&KEY_WORK_MODE], [1]);
 }
 
 #[test]

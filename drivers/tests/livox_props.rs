@@ -60,7 +60,7 @@ proptest! {
 
     #[test]
     fn mutated_control_frames_never_panic(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8)) {
-        let mut b = control::configure_streaming(7, "10.0.0.2".parse().unwrap(), 57000, 58000, false).encode();
+        let mut b = control::configure_streaming(7, "10.0.0.2".parse().unwrap(), 57000, Some(58000), false).encode();
         for (at, v) in edits {
             let n = b.len();
             b[at % n] = v;

@@ -75,7 +75,13 @@ fn control_frame_corruption_is_detected() {
 
 #[test]
 fn streaming_configuration_round_trips() {
-    let f = control::configure_streaming(42, "192.168.1.50".parse().unwrap(), 57000, 58000, true);
+    let f = control::configure_streaming(
+        42,
+        "192.168.1.50".parse().unwrap(),
+        57000,
+        Some(58000),
+        true,
+    );
     let back = ControlFrame::decode(&f.encode()).unwrap();
     assert_eq!(back, f);
     // key_num 5, then the point destination: key 0x0006, 8 bytes: IP, host port, LiDAR port.

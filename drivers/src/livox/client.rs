@@ -132,13 +132,14 @@ impl HapControl {
         self.socket.local_addr()
     }
 
-    /// Tells the LiDAR where to send points and IMU samples (this host's IP and ports), the
-    /// point type, IMU on, and to start sampling (work mode normal), in one configuration.
+    /// Tells the LiDAR where to send points (this host's IP and port), the point type, where
+    /// to send IMU samples (`None`: not at all), and to start sampling (work mode normal), in
+    /// one configuration.
     pub fn configure_streaming(
         &mut self,
         host: Ipv4Addr,
         point_port: u16,
-        imu_port: u16,
+        imu_port: Option<u16>,
         high_resolution: bool,
     ) -> Result<ParamAck, ControlFailure> {
         let seq = self.next_seq();
@@ -185,7 +186,9 @@ impl HapControl {
                 return Ok(ack);
             }
             self.stats.timeouts += 1;
-            tracing::warn!(
+            // The caller reports the command's failure; a HAP that is away for hours must
+            // not log twice a second.
+            tracing::debug!(
                 "Livox {}: no ACK to command {:#06x} (seq {}) within {:?}",
                 self.lidar,
                 req.cmd_id,

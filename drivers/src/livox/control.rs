@@ -195,13 +195,14 @@ pub fn set_work_mode(seq_num: u32, mode: u8) -> ControlFrame {
     param_config(seq_num, &[(KEY_WORK_MODE, &[mode])])
 }
 
-/// Where to send points and IMU samples (host IP, host port, LiDAR port), which point type,
-/// IMU on, and sampling mode: everything a fresh HAP needs to stream to this host.
+/// Where to send points (host IP, host port, LiDAR port), which point type, IMU samples on
+/// (to `host_imu_port`) or off (`None`: the vehicle's own M-SINS is the IMU), and sampling
+/// mode: everything a fresh HAP needs to stream to this host.
 pub fn configure_streaming(
     seq_num: u32,
     host: Ipv4Addr,
     host_point_port: u16,
-    host_imu_port: u16,
+    host_imu_port: Option<u16>,
     high_resolution: bool,
 ) -> ControlFrame {
     let ip_cfg = |host_port: u16, lidar_port: u16| {
@@ -211,18 +212,32 @@ pub fn configure_streaming(
         v
     };
     let point = ip_cfg(host_point_port, HAP_POINT_PORT);
-    let imu = ip_cfg(host_imu_port, HAP_IMU_PORT);
     let pcl_type = [if high_resolution { 1u8 } else { 2 }];
-    param_config(
-        seq_num,
-        &[
-            (KEY_POINT_HOST_IP, &point),
-            (KEY_IMU_HOST_IP, &imu),
-            (KEY_PCL_DATA_TYPE, &pcl_type),
-            (KEY_IMU_DATA_EN, &[1]),
-            (KEY_WORK_MODE, &[WORK_MODE_NORMAL]),
-        ],
-    )
+    match host_imu_port {
+        Some(port) => {
+            let imu = ip_cfg(port, HAP_IMU_PORT);
+            param_config(
+                seq_num,
+                &[
+                    (KEY_POINT_HOST_IP, &point),
+                    (KEY_IMU_HOST_IP, &imu),
+                    (KEY_PCL_DATA_TYPE, &pcl_type),
+                    (KEY_IMU_DATA_EN, &[1]),
+                    (KEY_WORK_MODE, &[WORK_MODE_NORMAL]),
+                ],
+            )
+        }
+        // Said explicitly: a HAP keeps what an earlier host configured.
+        None => param_config(
+            seq_num,
+            &[
+                (KEY_POINT_HOST_IP, &point),
+                (KEY_PCL_DATA_TYPE, &pcl_type),
+                (KEY_IMU_DATA_EN, &[0]),
+                (KEY_WORK_MODE, &[WORK_MODE_NORMAL]),
+            ],
+        ),
+    }
 }
 
 /// The LiDAR's answer to a parameter configuration: `ret_code` 0 is success; otherwise
