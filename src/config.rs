@@ -272,9 +272,18 @@ pub struct UwbConfig {
     /// Serial device; none: no live UWB.
     pub device: Option<String>,
     pub baud: u32,
-    /// "tag-line" (the tag line protocol, drivers/src/uwb/README.md) or "dwm1001".
+    /// "tag-line" (the tag line protocol, drivers/src/uwb/README.md) or "dwm1001" (a
+    /// DWM1001 tag polled with `dwm_loc_get`; the anchors it ranges to are the targets whose
+    /// `[[target]] id` is the anchor's address).
     pub protocol: String,
+    /// DWM1001: `dwm_loc_get` requests per second.
+    pub rate_hz: f64,
+    /// DWM1001: a request unanswered for this long is counted as a gap, ms.
+    pub response_timeout_ms: u64,
 }
+
+/// The `[uwb] protocol`s `minenav run` knows.
+pub const UWB_PROTOCOLS: [&str; 2] = ["tag-line", "dwm1001"];
 
 impl Default for UwbConfig {
     fn default() -> Self {
@@ -282,6 +291,8 @@ impl Default for UwbConfig {
             device: None,
             baud: 115_200,
             protocol: "tag-line".into(),
+            rate_hz: 10.0,
+            response_timeout_ms: 100,
         }
     }
 }
@@ -390,6 +401,13 @@ pub struct LidarConfig {
     /// The sensor's metadata JSON (Ouster `get_metadata`).
     #[serde(default, skip_serializing)]
     pub metadata: Option<std::path::PathBuf>,
+    /// Livox HAP: the UDP port its commands go to.
+    #[serde(default = "default_command_port", skip_serializing)]
+    pub command_port: u16,
+}
+
+fn default_command_port() -> u16 {
+    minenav_drivers::livox::control::HAP_CMD_PORT
 }
 
 fn default_lidar_rate() -> f64 {
@@ -801,6 +819,33 @@ impl Config {
                 );
             }
         }
+        let u = &self.uwb;
+        check(
+            UWB_PROTOCOLS.contains(&u.protocol.as_str()),
+            vec![Key("uwb"), Key("protocol")],
+            format!(
+                "unknown protocol {:?}; allowed: {}",
+                u.protocol,
+                UWB_PROTOCOLS.join(", ")
+            ),
+        );
+        check(
+            positive(u.rate_hz) && u.rate_hz <= 100.0,
+            vec![Key("uwb"), Key("rate_hz")],
+            "must be in (0, 100] requests per second".into(),
+        );
+        check(
+            (1..=10_000).contains(&u.response_timeout_ms),
+            vec![Key("uwb"), Key("response_timeout_ms")],
+            "must be in 1…10000 ms".into(),
+        );
+        check(
+            !(u.device.is_some() && u.protocol == "dwm1001" && self.targets.is_empty()),
+            vec![Key("uwb"), Key("protocol")],
+            "\"dwm1001\" needs [[target]] entries: the module reports which anchors it hears, \
+             and an anchor is a target by its address = the target's id"
+                .into(),
+        );
         for (n, t) in self.targets.iter().enumerate() {
             check(
                 (-90.0..=90.0).contains(&t.latitude_deg),
@@ -900,6 +945,7 @@ mod tests {
             address: None,
             sensor_address: None,
             metadata: None,
+            command_port: 56000,
         });
         c.targets.push(TargetSurvey {
             id: 3,
@@ -980,6 +1026,7 @@ mod tests {
             address: None,
             sensor_address: None,
             metadata: None,
+            command_port: 56000,
         });
         full.targets.push(TargetSurvey {
             id: 1,

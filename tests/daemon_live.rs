@@ -319,3 +319,248 @@ fn simulated_drive_through_real_interfaces() {
 fn rec_t(t0: i64, k: usize) -> i64 {
     t0 + k as i64 * 10_000_000
 }
+
+/// The real `dwm_loc_get` reply of a DWM1001 tag ranging to 4 anchors.
+fn dwm_reply() -> Vec<u8> {
+    std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/uwb/dwm1001_loc_get_tag_4anchors.bin"),
+    )
+    .expect("DWM1001 capture")
+}
+
+/// A DWM1001 tag behind a pty: the daemon polls it (`dwm_loc_get`), a fake module answers
+/// each request with the real reply; two of its four anchors are surveyed targets. Half-way
+/// the port disappears for 0.3 s and comes back.
+#[test]
+fn dwm1001_is_polled_over_a_pty_and_its_port_may_come_and_go() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let imu = SerialDevice::new(dir.path().join("imu"));
+    let mut uwb = SerialDevice::new(dir.path().join("uwb"));
+    let reply = dwm_reply();
+    let (loc, _) = minenav_drivers::uwb::dwm1001::decode(&reply).expect("the capture decodes");
+    let (a, b) = (loc.ranges[0].address, loc.ranges[2].address);
+    let prefix = format!("minenav-dwm-{}", std::process::id());
+    let cfg = dir.path().join("live.toml");
+    std::fs::write(
+        &cfg,
+        device_config(
+            &imu.link,
+            &prefix,
+            &format!(
+                "[uwb]\ndevice = \"{}\"\nprotocol = \"dwm1001\"\nrate_hz = 20.0\n\
+                 [[target]]\nid = {a}\nlatitude_deg = 39.0001\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
+                 [[target]]\nid = {b}\nlatitude_deg = 39.0\nlongitude_deg = 110.0001\nheight_m = 1200.0\n",
+                uwb.link.display()
+            ),
+        ),
+    )
+    .unwrap();
+    let daemon = Daemon::start(&cfg);
+
+    // The module: every `0C 00` answered. 30 replies, the port away for 0.3 s, 30 more.
+    let (mut requests, mut replies, mut other_bytes) = (0u64, 0u64, 0u64);
+    let mut pending: Vec<u8> = Vec::new();
+    let mut unplugged = false;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while replies < 60 {
+        assert!(
+            Instant::now() < deadline,
+            "{requests} requests, {replies} replies"
+        );
+        if replies == 30 && !unplugged {
+            uwb.unplug();
+            std::thread::sleep(Duration::from_millis(300));
+            uwb.plug();
+            unplugged = true;
+            pending.clear();
+        }
+        let mut buf = [0u8; 64];
+        let n = uwb.read_timeout(&mut buf, Duration::from_millis(20));
+        pending.extend_from_slice(&buf[..n]);
+        while pending.len() >= 2 {
+            if pending[..2] == [0x0C, 0x00] {
+                requests += 1;
+                uwb.write(&reply);
+                replies += 1;
+                pending.drain(..2);
+            } else {
+                other_bytes += 1;
+                pending.remove(0);
+            }
+        }
+    }
+    let h = latest_health(&prefix, Duration::from_millis(1500));
+    let err = daemon.stop();
+    let u = driver_health(&h, kind::UWB);
+    eprintln!("DWM1001: {requests} requests, {replies} replies; daemon's UWB health {u:?}");
+    assert_eq!(other_bytes, 0, "the daemon writes only requests");
+    // A reply written just before the unplug may be lost with the port.
+    assert!(
+        u.frames_good <= replies && u.frames_good + 2 >= replies,
+        "{replies} replies: {u:?}; {err}"
+    );
+    assert_eq!(
+        u.queued,
+        2 * u.frames_good,
+        "two surveyed anchors per reply: {u:?}"
+    );
+    assert_eq!(u.reconnects, 1, "{u:?}");
+    assert!(u.device_errors >= 1, "the port going away counted: {u:?}");
+    assert_eq!((u.bad_frame, u.resyncs), (0, 0), "{u:?}");
+    assert!(
+        h.beacons_unused > 0,
+        "the beacons reached the estimator: {h:?}"
+    );
+    assert!(err.contains("is no [[target]] id"), "{err}");
+}
+
+/// A Livox HAP on 127.0.0.1: a fake one that ignores the daemon's first configuration (three
+/// attempts), sends points to the port before it answers the second, then streams three
+/// frames while a stranger sends on the same port, then falls silent.
+#[test]
+fn livox_hap_is_configured_streams_and_strangers_are_dropped() {
+    use minenav_drivers::livox::control::{
+        CmdType, ControlFrame, HAP_POINT_PORT, KEY_IMU_DATA_EN, KEY_POINT_HOST_IP, Sender,
+    };
+    use minenav_drivers::livox::encode::{RawPoint, SampleMeta, encode_points};
+    use minenav_drivers::livox::packet::DataType;
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let imu = SerialDevice::new(dir.path().join("imu"));
+    let command = UdpSocket::bind("127.0.0.1:0").unwrap();
+    command
+        .set_read_timeout(Some(Duration::from_secs(15)))
+        .unwrap();
+    let point_port = {
+        let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.local_addr().unwrap().port()
+    };
+    let prefix = format!("minenav-hap-{}", std::process::id());
+    let cfg = dir.path().join("live.toml");
+    std::fs::write(
+        &cfg,
+        device_config(
+            &imu.link,
+            &prefix,
+            &format!(
+                "[[lidar]]\nname = \"hap\"\nmodel = \"hap\"\naddress = \"127.0.0.1:{point_port}\"\n\
+                 sensor_address = \"127.0.0.1\"\ncommand_port = {}\n",
+                command.local_addr().unwrap().port()
+            ),
+        ),
+    )
+    .unwrap();
+    let daemon = Daemon::start(&cfg);
+
+    let mut buf = [0u8; 1500];
+    let mut request = || {
+        let (n, from) = command
+            .recv_from(&mut buf)
+            .expect("a configuration request");
+        let f = ControlFrame::decode(&buf[..n]).expect("a valid command frame");
+        assert_eq!(
+            (f.cmd_id, f.cmd_type, f.sender),
+            (0x0100, CmdType::Request, Sender::Host)
+        );
+        (f, from)
+    };
+    let ack = |f: &ControlFrame| {
+        ControlFrame {
+            seq_num: f.seq_num,
+            cmd_id: f.cmd_id,
+            cmd_type: CmdType::Ack,
+            sender: Sender::Lidar,
+            data: vec![0, 0, 0],
+        }
+        .encode()
+    };
+    // Three attempts unanswered: the daemon gives up this session and opens a new one.
+    for _ in 0..3 {
+        request();
+    }
+    let (f, from) = request();
+    let keys = key_values(&f.data);
+    let mut want = vec![127, 0, 0, 1];
+    want.extend_from_slice(&point_port.to_le_bytes());
+    want.extend_from_slice(&HAP_POINT_PORT.to_le_bytes());
+    assert_eq!(keys[&KEY_POINT_HOST_IP], want, "points to this host's port");
+    assert_eq!(keys[&KEY_IMU_DATA_EN], [0], "IMU samples off");
+
+    let sensor = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let stranger = UdpSocket::bind("127.0.0.2:0").unwrap();
+    let packet = |k: u16| {
+        let points: Vec<RawPoint> = (0..96)
+            .map(|i| {
+                let a = f64::from(i) * 0.05;
+                RawPoint {
+                    xyz_m: [5.0 * a.cos(), 5.0 * a.sin(), 0.5],
+                    reflectivity: 40,
+                    tag: 0,
+                }
+            })
+            .collect();
+        let meta = SampleMeta {
+            timestamp_ns: 1_000_000_000 + u64::from(k) * 10_000_000,
+            time_interval_100ns: 1000,
+            udp_cnt: k,
+            frame_cnt: 0,
+            time_type: 0,
+        };
+        encode_points(&meta, DataType::CartesianHigh, &points).unwrap()
+    };
+    // Before the ACK: queued on the daemon's port, to be discarded.
+    for k in 0..5 {
+        sensor
+            .send_to(&packet(k), ("127.0.0.1", point_port))
+            .unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    command.send_to(&ack(&f), from).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    // Three 100 ms frames of ten packets, and a stranger on the same port.
+    let (sent, strangers) = (30u16, 10u64);
+    for k in 0..sent {
+        sensor
+            .send_to(&packet(100 + k), ("127.0.0.1", point_port))
+            .unwrap();
+        if u64::from(k) < strangers {
+            stranger
+                .send_to(&packet(k), ("127.0.0.1", point_port))
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Silence: after 2 s the daemon configures the HAP again.
+    let (f, from) = request();
+    command.send_to(&ack(&f), from).unwrap();
+    let h = latest_health(&prefix, Duration::from_millis(1200));
+    let err = daemon.stop();
+    let l = driver_health(&h, kind::LIDAR);
+    eprintln!("HAP: daemon's LiDAR health {l:?}");
+    assert_eq!(l.frames_good, u64::from(sent), "{l:?}; {err}");
+    assert_eq!(l.foreign_packets, strangers, "{l:?}");
+    assert_eq!(
+        l.resyncs, 1,
+        "the datagrams from before the ACK, once: {l:?}"
+    );
+    assert_eq!(l.queued, 3, "three frames: {l:?}");
+    assert_eq!((l.bad_frame, l.bad_crc, l.gaps), (0, 0, 0), "{l:?}");
+    assert!(l.reconnects >= 1 && l.device_errors >= 1, "{l:?}");
+    assert!(err.contains("no valid ACK"), "the silent HAP logged: {err}");
+    assert!(err.contains("stopped streaming"), "{err}");
+}
+
+/// The key-value list of a parameter configuration request.
+fn key_values(data: &[u8]) -> std::collections::BTreeMap<u16, Vec<u8>> {
+    let n = u16::from_le_bytes([data[0], data[1]]) as usize;
+    let mut kv = std::collections::BTreeMap::new();
+    let mut o = 4;
+    for _ in 0..n {
+        let key = u16::from_le_bytes([data[o], data[o + 1]]);
+        let len = u16::from_le_bytes([data[o + 2], data[o + 3]]) as usize;
+        kv.insert(key, data[o + 4..o + 4 + len].to_vec());
+        o += 4 + len;
+    }
+    kv
+}

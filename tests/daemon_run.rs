@@ -275,6 +275,61 @@ fn check_config_prints_every_error_with_key_and_line() {
             "{cmd:?}: {err}"
         );
     }
+    // The devices that speak only when spoken to: the DWM1001's settings, the HAP's address.
+    let head = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
+                [imu]\ndevice = \"/dev/ttyUSB0\"\n";
+    std::fs::write(
+        &bad,
+        format!("{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1000\"\nrate_hz = 0.0\n"),
+    )
+    .unwrap();
+    let out = Command::new(BIN)
+        .arg("check-config")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("bad.toml:9: `uwb.protocol`: unknown protocol \"dwm1000\""),
+        "{err}"
+    );
+    assert!(err.contains("bad.toml:10: `uwb.rate_hz`"), "{err}");
+    std::fs::write(
+        &bad,
+        format!("{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1001\"\n"),
+    )
+    .unwrap();
+    let out = Command::new(BIN)
+        .arg("check-config")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.toml:9: `uwb.protocol`: \"dwm1001\" needs [[target]]"),
+        "{err}"
+    );
+    std::fs::write(
+        &bad,
+        format!(
+            "{head}[[lidar]]\nname = \"hap\"\nmodel = \"hap\"\naddress = \"[::1]:57000\"\n\
+             sensor_address = \"::1\"\n"
+        ),
+    )
+    .unwrap();
+    let out = Command::new(BIN)
+        .arg("check-config")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("`lidar[0].address`") && err.contains("IPv4"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
     // The shipped config is valid.
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("config.toml");
     let out = Command::new(BIN)

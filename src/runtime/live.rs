@@ -7,19 +7,21 @@ use super::Wiring;
 use super::estimator_thread::DriverLink;
 use super::payload::kind;
 use super::queue::Sender;
-use crate::config::Config;
+use crate::config::{Config, TargetSurvey};
 use crate::sensors::{self, Measurement};
 use anyhow::{Context, Result, bail};
 use minenav_drivers::can::{CandumpSource, SocketCanSource, WheelDecoder};
 use minenav_drivers::clock::{ClockConfig, ClockMap};
 use minenav_drivers::gnss::NmeaDecoder;
-use minenav_drivers::health::Health;
+use minenav_drivers::health::{Health, HealthSnapshot};
 use minenav_drivers::kvh::KvhDecoder;
-use minenav_drivers::ouster::{FrameAssembler, LidarFrame, SensorInfo, UdpLidarSource};
+use minenav_drivers::livox::{HapConfig, HapSource, LivoxFrame};
+use minenav_drivers::ouster::{FrameAssembler, LidarFrame, Point, SensorInfo, UdpLidarSource};
 use minenav_drivers::serial::{LiveSerial, SerialConfig, StreamSource};
 use minenav_drivers::source::{self as ds, Next, Source, Stamped};
-use minenav_drivers::uwb::TagLineDecoder;
+use minenav_drivers::uwb::{DwmLocation, DwmPollConfig, DwmPoller, TagLineDecoder};
 use nalgebra::Vector3;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -132,35 +134,58 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
     }
 
     if let Some(device) = cfg.uwb.device.clone() {
-        if cfg.uwb.protocol != "tag-line" {
-            // The DWM1001 answers only when polled (`dwm_loc_get`); its poller is wired in
-            // once the drivers branch provides it.
-            bail!(
-                "`uwb.protocol` = {:?}: allowed for `minenav run`: \"tag-line\"",
-                cfg.uwb.protocol
-            );
-        }
         let (tx, health, link) = wiring.link("uwb", kind::UWB, 0);
         others.push(link);
         let baud = cfg.uwb.baud;
-        drivers.push((
-            "uwb".into(),
-            Box::new(move || {
-                pump(
-                    "uwb",
-                    || {
-                        Ok(StreamSource::new(
-                            TagLineDecoder::new(ClockConfig::default())?,
-                            LiveSerial::open(&serial(&device, baud))?,
-                        ))
+        match cfg.uwb.protocol.as_str() {
+            "tag-line" => drivers.push((
+                "uwb".into(),
+                Box::new(move || {
+                    pump(
+                        "uwb",
+                        || {
+                            Ok(StreamSource::new(
+                                TagLineDecoder::new(ClockConfig::default())?,
+                                LiveSerial::open(&serial(&device, baud))?,
+                            ))
+                        },
+                        beacon_measurement,
+                        &tx,
+                        &health,
+                        false,
+                    )
+                }),
+            )),
+            "dwm1001" => {
+                let poll = DwmPollConfig {
+                    // Short reads: a request falls due while the thread waits for bytes.
+                    serial: SerialConfig {
+                        read_timeout_ms: 10,
+                        ..serial(&device, baud)
                     },
-                    beacon_measurement,
-                    &tx,
-                    &health,
-                    false,
-                )
-            }),
-        ));
+                    rate_hz: cfg.uwb.rate_hz,
+                    response_timeout_ms: cfg.uwb.response_timeout_ms,
+                };
+                let targets = cfg.targets.clone();
+                drivers.push((
+                    "uwb".into(),
+                    Box::new(move || {
+                        pump(
+                            "uwb",
+                            || DwmPoller::open(&poll, ClockConfig::default()),
+                            dwm_beacons(targets),
+                            &tx,
+                            &health,
+                            false,
+                        )
+                    }),
+                ));
+            }
+            other => bail!(
+                "`uwb.protocol` = {other:?}: allowed: {}",
+                crate::config::UWB_PROTOCOLS.join(", ")
+            ),
+        }
     }
 
     if let Some(device) = cfg.gnss.device.clone() {
@@ -193,12 +218,7 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
             continue;
         };
         let key = format!("lidar[{i}]");
-        if l.model == "hap" {
-            // Livox HAP streams only once told to (its control frames): wired in with the
-            // drivers branch's control client.
-            bail!("`{key}.address`: live Livox HAP needs its control client (not yet wired)");
-        }
-        let addr: std::net::SocketAddr = address
+        let addr: SocketAddr = address
             .parse()
             .with_context(|| format!("`{key}.address` = {address:?}: expected IP:PORT"))?;
         let Some(sensor) = &l.sensor_address else {
@@ -206,21 +226,48 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
                 "`{key}.sensor_address` is required with `address` (packets from any other sender are dropped)"
             );
         };
-        let sensor: std::net::IpAddr = sensor.parse().with_context(|| {
+        let sensor: IpAddr = sensor.parse().with_context(|| {
             format!("`{key}.sensor_address` = {sensor:?}: expected an IP address")
         })?;
+        let (tx, health, link) = wiring.link(&format!("lidar/{}", l.name), kind::LIDAR, i as u32);
+        others.push(link);
+        let name = l.name.clone();
+        if l.model == "hap" {
+            let (IpAddr::V4(sensor), true) = (sensor, addr.is_ipv4()) else {
+                bail!("`{key}.address`, `{key}.sensor_address`: a Livox HAP speaks IPv4 only");
+            };
+            let hap = HapConfig {
+                address: addr,
+                sensor,
+                command_port: l.command_port,
+                period_ns: (1e9 / l.rate_hz) as u64,
+                // The control client's defaults: 1.5 s per try, then `pump`'s retry.
+                ack_timeout_ms: 500,
+                attempts: 3,
+            };
+            drivers.push((
+                format!("lidar-{name}"),
+                Box::new(move || {
+                    pump(
+                        "lidar",
+                        || HapSource::open(&hap),
+                        |s| livox_measurement(&name, s),
+                        &tx,
+                        &health,
+                        false,
+                    )
+                }),
+            ));
+            continue;
+        }
         let Some(meta) = &l.metadata else {
             bail!("`{key}.metadata` is required with `address` (the sensor's metadata JSON)");
         };
         let info = SensorInfo::from_file(meta)
             .with_context(|| format!("`{key}.metadata` = {}", meta.display()))?;
-        let (tx, health, link) = wiring.link(&format!("lidar/{}", l.name), kind::LIDAR, i as u32);
-        others.push(link);
-        let name = l.name.clone();
         drivers.push((
             format!("lidar-{name}"),
             Box::new(move || {
-                let convert = move |s: Stamped<LidarFrame>| lidar_measurement(&name, s);
                 pump(
                     "lidar",
                     || {
@@ -232,7 +279,7 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
                         )?
                         .accept_only(sensor))
                     },
-                    convert,
+                    |s| lidar_measurement(&name, s),
                     &tx,
                     &health,
                     false,
@@ -251,10 +298,10 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
 /// closes; return on stop (or at the end of a recorded input). `paced`: the source is a
 /// recording played in place of a device: hold each item until the host clock reaches its
 /// time, and stop at its end.
-pub fn pump<S, F, C>(
+pub fn pump<S, F, C, M>(
     name: &str,
     mut open: F,
-    convert: C,
+    mut convert: C,
     tx: &Sender,
     health: &Arc<Health>,
     paced: bool,
@@ -262,7 +309,8 @@ pub fn pump<S, F, C>(
 where
     S: Source,
     F: FnMut() -> Result<S>,
-    C: Fn(Stamped<S::Item>) -> Option<Measurement>,
+    C: FnMut(Stamped<S::Item>) -> M,
+    M: IntoIterator<Item = Measurement>,
 {
     let mut opened_before = false;
     let mut logged_failure = false;
@@ -284,7 +332,9 @@ where
         }
         opened_before = true;
         logged_failure = false;
-        let mut seen = src.health().snapshot();
+        // Every open makes new counters: from zero, so what the source counted while it
+        // opened (a HAP's datagrams from before the handshake) is reported too.
+        let mut seen = HealthSnapshot::default();
         loop {
             let next = src.next();
             let now = src.health().snapshot();
@@ -295,10 +345,10 @@ where
                     if paced && !wait_until(item.t_ns, tx) {
                         return Ok(());
                     }
-                    if let Some(m) = convert(item)
-                        && !tx.send(m)
-                    {
-                        return Ok(());
+                    for m in convert(item) {
+                        if !tx.send(m) {
+                            return Ok(());
+                        }
                     }
                 }
                 Ok(Next::Idle) => {
@@ -412,22 +462,74 @@ pub fn gnss_measurement(s: Stamped<ds::GnssEpoch>) -> Option<Measurement> {
     }))
 }
 
+/// DWM1001 replies → beacons: each anchor in the reply's range list whose address is a
+/// `[[target]] id` is that target heard, at its surveyed position (the module knows its anchors
+/// only in its own network's frame, and reports no signal strength: `rssi_dbm` is NaN). Other
+/// anchors (the network's fixed ones) are not targets: logged once each, not handed on.
+pub fn dwm_beacons(
+    targets: Vec<TargetSurvey>,
+) -> impl FnMut(Stamped<DwmLocation>) -> Vec<Measurement> {
+    /// Anchors logged as unknown, at most (a bound on the log and on the list).
+    const LOGGED: usize = 64;
+    let mut unknown: Vec<u64> = Vec::new();
+    move |s| {
+        let mut out = Vec::new();
+        for r in &s.value.ranges {
+            match targets.iter().find(|t| u64::from(t.id) == r.address) {
+                Some(t) => out.push(Measurement::Beacon(sensors::TargetBeacon {
+                    t: s.t_ns,
+                    id: t.id,
+                    latitude_deg: t.latitude_deg,
+                    longitude_deg: t.longitude_deg,
+                    height_m: t.height_m,
+                    rssi_dbm: f32::NAN,
+                })),
+                None if unknown.len() < LOGGED && !unknown.contains(&r.address) => {
+                    unknown.push(r.address);
+                    tracing::info!(
+                        "uwb: anchor {:#06x} is no [[target]] id: its ranges are not used",
+                        r.address
+                    );
+                }
+                None => {}
+            }
+        }
+        out
+    }
+}
+
+fn lidar_point(p: &Point) -> sensors::LidarPoint {
+    sensors::LidarPoint {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+        intensity: p.intensity,
+        t_offset_ns: p.t_ns,
+        ring: p.ring,
+    }
+}
+
 pub fn lidar_measurement(name: &str, s: Stamped<LidarFrame>) -> Option<Measurement> {
     let mut points = Vec::new();
     s.value.points(&mut points);
     Some(Measurement::Lidar(sensors::LidarScan {
         t: s.t_ns,
         sensor: name.to_string(),
-        points: points
+        points: points.iter().map(lidar_point).collect(),
+    }))
+}
+
+/// A HAP frame's returns; a zero point is "no return" (the SDK leaves them in).
+pub fn livox_measurement(name: &str, s: Stamped<LivoxFrame>) -> Option<Measurement> {
+    Some(Measurement::Lidar(sensors::LidarScan {
+        t: s.t_ns,
+        sensor: name.to_string(),
+        points: s
+            .value
+            .points
             .iter()
-            .map(|p| sensors::LidarPoint {
-                x: p.x,
-                y: p.y,
-                z: p.z,
-                intensity: p.intensity,
-                t_offset_ns: p.t_ns,
-                ring: p.ring,
-            })
+            .filter(|p| p.x != 0.0 || p.y != 0.0 || p.z != 0.0)
+            .map(lidar_point)
             .collect(),
     }))
 }

@@ -158,6 +158,7 @@ pub fn estimator_config(
                     address: None,
                     sensor_address: None,
                     metadata: None,
+                    command_port: minenav_drivers::livox::control::HAP_CMD_PORT,
                 }
             })
             .collect();

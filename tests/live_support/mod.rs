@@ -53,6 +53,130 @@ impl SerialDevice {
             let _ = p.master.write_all(bytes);
         }
     }
+    /// What the daemon wrote to the device within `timeout` (0 bytes: nothing, or unplugged).
+    pub fn read_timeout(&mut self, buf: &mut [u8], timeout: std::time::Duration) -> usize {
+        use std::io::Read;
+        use std::os::fd::AsRawFd;
+        let Some(p) = &mut self.pty else {
+            std::thread::sleep(timeout);
+            return 0;
+        };
+        let mut fds = libc::pollfd {
+            fd: p.master.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, for the duration of the call.
+        let ready = unsafe { libc::poll(&mut fds, 1, timeout.as_millis() as libc::c_int) };
+        if ready <= 0 || fds.revents & libc::POLLIN == 0 {
+            if fds.revents & libc::POLLHUP != 0 {
+                // Nobody has the port open (the daemon is between sessions).
+                std::thread::sleep(timeout);
+            }
+            return 0;
+        }
+        p.master.read(buf).unwrap_or(0)
+    }
+}
+
+/// `[origin]` and a silent M-SINS on `imu` (`minenav run` needs one), services under `prefix`:
+/// a live config for tests of one other device, which `extra` configures.
+pub fn device_config(imu: &Path, prefix: &str, extra: &str) -> String {
+    format!(
+        "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
+         [imu]\ndevice = \"{}\"\n{KVH_TOML}[daemon]\nservice_prefix = \"{prefix}\"\n{extra}",
+        imu.display()
+    )
+}
+
+/// `minenav run --config CFG`, its stderr kept.
+pub struct Daemon(Option<std::process::Child>);
+
+impl Daemon {
+    pub fn start(cfg: &Path) -> Self {
+        let check = std::process::Command::new(BIN)
+            .arg("check-config")
+            .arg(cfg)
+            .output()
+            .expect("check-config runs");
+        assert!(
+            check.status.success(),
+            "{}",
+            String::from_utf8_lossy(&check.stderr)
+        );
+        let child = std::process::Command::new(BIN)
+            .arg("run")
+            .arg("--config")
+            .arg(cfg)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("daemon starts");
+        Self(Some(child))
+    }
+    /// SIGTERM; what it said. Panics unless it stopped cleanly.
+    pub fn stop(mut self) -> String {
+        let child = self.0.take().expect("running");
+        let _ = std::process::Command::new("kill")
+            .arg(child.id().to_string())
+            .status();
+        let out = child.wait_with_output().expect("daemon ends");
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "daemon: {err}");
+        err
+    }
+}
+
+impl Drop for Daemon {
+    /// A test that fails half-way does not leave a daemon behind.
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The newest health report of the daemon on `prefix` after listening for `listen`.
+pub fn latest_health(
+    prefix: &str,
+    listen: std::time::Duration,
+) -> minenav::runtime::payload::HealthPayload {
+    use std::time::{Duration, Instant};
+    let node = iceoryx2::prelude::NodeBuilder::new()
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .expect("node");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let sub = loop {
+        match minenav::runtime::publisher::open_health_subscriber(&node, prefix) {
+            Ok(s) => break s,
+            Err(e) => {
+                assert!(Instant::now() < deadline, "no health service: {e:#}");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    };
+    let end = Instant::now() + listen;
+    let mut last = None;
+    while Instant::now() < end || last.is_none() {
+        assert!(Instant::now() < deadline + listen, "no health report");
+        while let Some(h) = sub.receive().expect("receive") {
+            last = Some(*h);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    last.expect("a report")
+}
+
+/// The health of the first driver of `kind` in a report.
+pub fn driver_health(
+    h: &minenav::runtime::payload::HealthPayload,
+    kind: u32,
+) -> minenav::runtime::payload::DriverHealth {
+    h.drivers[..h.driver_count as usize]
+        .iter()
+        .find(|d| d.kind == kind)
+        .copied()
+        .unwrap_or_else(|| panic!("no driver of kind {kind} reported"))
 }
 
 /// The measurements of a simulated log, by kind.
