@@ -17,7 +17,7 @@ import time
 
 import iceoryx2 as iox2
 
-PAYLOAD_VERSION = 1
+PAYLOAD_VERSION = 2
 
 
 class PoseV1(ctypes.Structure):

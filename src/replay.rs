@@ -73,7 +73,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         let keyframes = keyframes.clone();
         estimator.set_keyframe_sink(Box::new(move |k: Keyframe| {
             if let Ok(mut v) = keyframes.lock() {
-                v.push((k.t, k.pose));
+                v.push((k.t, k.t_odom_body));
             }
         }));
     }

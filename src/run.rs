@@ -37,8 +37,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     let report = runtime::run(&cfg, &input, stop)?;
     eprintln!(
-        "run: {} poses published; aligned: {}; wheel updates {}; publish failures {}",
-        report.poses, report.aligned, report.counters.wheel_updates, report.publish_failures
+        "run: {} poses published; aligned: {}; wheel updates {}; publish failures {}; \
+         keyframes {} queued, {} refused (backend queue full)",
+        report.poses,
+        report.aligned,
+        report.counters.wheel_updates,
+        report.publish_failures,
+        report.keyframes,
+        report.keyframes_refused
     );
     Ok(())
 }

@@ -152,7 +152,7 @@ fn replay_publishes_the_offline_poses_to_a_consumer_process() {
     let seq0 = lines[0]["seq"].as_u64().unwrap();
     for (i, l) in lines.iter().enumerate() {
         assert_eq!(l["seq"].as_u64().unwrap(), seq0 + i as u64);
-        assert_eq!(l["version"], 1);
+        assert_eq!(l["version"], minenav::runtime::payload::PAYLOAD_VERSION);
     }
     // Aligning first (status bit 0), navigating (bit 1) after the static period.
     let status = |l: &serde_json::Value| l["status"].as_u64().unwrap();
@@ -422,4 +422,84 @@ fn systemd_unit_verifies_clean() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(out.status.success() && said.trim().is_empty(), "{said}");
+}
+
+/// The estimator thread hands its keyframes to the backend's queue: the short corridor with
+/// its LiDAR (cut down like `SIM`) replayed through the runtime, the queue drained as the
+/// backend thread will.
+#[test]
+fn keyframes_reach_the_backend_queue() {
+    use minenav::runtime::{Input, Wiring, run_with};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scenario = dir.path().join("scenario.toml");
+    std::fs::write(
+        &scenario,
+        std::fs::read_to_string(root.join("scenarios/short-corridor.toml"))
+            .expect("scenario")
+            .replace("static_start_s = 10.0", "static_start_s = 3.0")
+            .replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]"),
+    )
+    .unwrap();
+    let ok = Command::new(BIN)
+        .args(["sim", scenario.to_str().unwrap(), "-q", "-o"])
+        .arg(dir.path())
+        .status()
+        .expect("sim runs");
+    assert!(ok.success());
+    let mut cfg = minenav::config::Config::load(&dir.path().join("config.toml")).unwrap();
+    assert!(!cfg.lidars.is_empty(), "the scenario has a LiDAR");
+    cfg.daemon.service_prefix = prefix("keyframes");
+    let input = Input::Replay {
+        log: dir.path().join("sensors.mcap"),
+        speed: 4.0,
+    };
+    let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
+    let (report, keyframes) = std::thread::scope(|s| {
+        let backend = s.spawn(|| {
+            let mut got = Vec::new();
+            loop {
+                let finished = wiring.progress.finished.load(Ordering::Acquire);
+                while let Some(k) = wiring.keyframes.take() {
+                    got.push(k);
+                }
+                if finished {
+                    return got;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        });
+        let report = run_with(&cfg, &input, &wiring).expect("the run");
+        (report, backend.join().expect("backend thread"))
+    });
+    let n = keyframes.len();
+    eprintln!(
+        "{n} keyframes, {} to {} points; {} poses",
+        keyframes.iter().map(|k| k.points.len()).min().unwrap_or(0),
+        keyframes.iter().map(|k| k.points.len()).max().unwrap_or(0),
+        report.poses
+    );
+    // ≈ one per metre of the 30 m, or per 10° of turn.
+    assert!(n >= 15, "{n} keyframes; {report:?}");
+    assert_eq!(report.keyframes, n as u64);
+    assert_eq!(report.keyframes_refused, 0);
+    let lo = &cfg.lidar_odometry;
+    for w in keyframes.windows(2) {
+        assert!(w[1].t > w[0].t, "keyframe times increase");
+        let d = w[0].t_odom_body.inverse() * w[1].t_odom_body;
+        assert!(
+            d.translation.vector.norm() >= lo.keyframe_distance_m
+                || d.rotation.angle().to_degrees() >= lo.keyframe_angle_deg,
+            "keyframes {} ns apart are not a keyframe step apart: {d}",
+            w[1].t - w[0].t
+        );
+    }
+    for k in &keyframes {
+        assert!(k.points.len() > 100, "{} points", k.points.len());
+        assert!(k.points.iter().all(|p| p.iter().all(|v| v.is_finite())));
+        let c = &k.covariance;
+        assert!((0..6).all(|i| c[(i, i)] > 0.0) && (c - c.transpose()).norm() < 1e-9);
+    }
 }

@@ -75,9 +75,7 @@ fn estimator_thread_does_not_allocate_per_imu_sample() {
         frame,
         imu,
         vec![wheel],
-        Arc::clone(&wiring.cell),
-        Arc::clone(&wiring.progress),
-        Arc::clone(&wiring.stop),
+        &wiring,
     );
     let wake = Arc::clone(&wiring.wake);
     let estimator_thread = std::thread::spawn(move || {

@@ -91,13 +91,17 @@ impl ScanTiming {
     }
 }
 
-/// What the backend takes: the sweep's deskewed points (in I), its pose in G (the frontend's,
-/// `odom`) and that pose's covariance [δp, δθ].
+/// What the backend takes for one keyframe (the one keyframe type; the runtime's queue carries
+/// it to the backend thread).
 #[derive(Clone, Debug)]
 pub struct Keyframe {
+    /// The sweep's end: the instant the points are deskewed to.
     pub t: TimeNs,
-    pub pose: Isometry3<f64>,
+    /// Pose of I in G at `t`, the frontend's (REP-105 `odom`).
+    pub t_odom_body: Isometry3<f64>,
+    /// Covariance of that pose, (δp in G [m], δθ in I [rad]).
     pub covariance: Matrix6<f64>,
+    /// The sweep's points after deskewing and downsampling, in I at `t`, m.
     pub points: Vec<[f32; 3]>,
 }
 
@@ -444,7 +448,7 @@ impl LidarOdometry {
         if let Some(sink) = &mut self.keyframe_sink {
             sink(Keyframe {
                 t,
-                pose,
+                t_odom_body: pose,
                 covariance: f.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned(),
                 points: points
                     .iter()

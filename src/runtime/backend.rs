@@ -3,9 +3,10 @@
 //! lock-free single-value cell. The published pose is `T_map_odom · T_odom_body` (REP-105:
 //! `odom` is continuous, `map` may jump when the backend corrects it).
 //!
-//! Until the backend lands the cell holds the identity and nobody reads the keyframes.
+//! Until the backend lands the cell holds the identity and nobody takes the keyframes: the
+//! queue fills and refuses the rest (counted, in the health service and the run summary).
 
-use crate::sensors::{LidarScan, TimeNs};
+use crate::estimator::Keyframe;
 use arc_swap::ArcSwap;
 use crossbeam_queue::ArrayQueue;
 use nalgebra::Isometry3;
@@ -35,22 +36,11 @@ impl MapOdomCell {
     }
 }
 
-/// What the frontend hands the backend for one keyframe.
-#[derive(Clone, Debug)]
-pub struct Keyframe {
-    pub t: TimeNs,
-    /// `T_odom_body` at `t`.
-    pub t_odom_body: Isometry3<f64>,
-    /// Covariance of the pose (δp in G, δθ in I), row-major 6×6.
-    pub covariance: [f64; 36],
-    /// The deskewed scan of the keyframe, when there is one.
-    pub scan: Option<LidarScan>,
-}
-
 /// Keyframes from the estimator thread to the backend thread. Bounded; a full queue refuses
 /// the newest keyframe (counted) rather than block the estimator.
 pub struct KeyframeQueue {
     ring: ArrayQueue<Keyframe>,
+    pub accepted: AtomicU64,
     pub refused: AtomicU64,
 }
 
@@ -58,16 +48,23 @@ impl KeyframeQueue {
     pub fn new(capacity: usize) -> Arc<Self> {
         Arc::new(Self {
             ring: ArrayQueue::new(capacity.max(1)),
+            accepted: AtomicU64::new(0),
             refused: AtomicU64::new(0),
         })
     }
-    /// Estimator side.
+    /// Estimator side: never blocks, never allocates (the keyframe is moved into the ring).
     pub fn offer(&self, k: Keyframe) -> bool {
         let ok = self.ring.push(k).is_ok();
-        if !ok {
-            self.refused.fetch_add(1, Ordering::Relaxed);
-        }
+        let counter = if ok { &self.accepted } else { &self.refused };
+        counter.fetch_add(1, Ordering::Relaxed);
         ok
+    }
+    /// The estimator's keyframe sink (`Estimator::set_keyframe_sink`) that offers to this queue.
+    pub fn sink(self: &Arc<Self>) -> Box<dyn FnMut(Keyframe) + Send> {
+        let q = Arc::clone(self);
+        Box::new(move |k| {
+            q.offer(k);
+        })
     }
     /// Backend side.
     pub fn take(&self) -> Option<Keyframe> {
@@ -96,17 +93,24 @@ mod tests {
     }
 
     #[test]
-    fn full_keyframe_queue_refuses_and_counts() {
+    fn a_full_keyframe_queue_refuses_and_counts() {
         let q = KeyframeQueue::new(1);
-        let k = Keyframe {
-            t: 1,
+        let k = |t| Keyframe {
+            t,
             t_odom_body: Isometry3::identity(),
-            covariance: [0.0; 36],
-            scan: None,
+            covariance: nalgebra::Matrix6::identity(),
+            points: vec![[1.0, 2.0, 3.0]],
         };
-        assert!(q.offer(k.clone()));
-        assert!(!q.offer(k));
-        assert_eq!(q.refused.load(Ordering::Relaxed), 1);
-        assert_eq!(q.take().map(|k| k.t), Some(1));
+        // Through the estimator's sink, as the estimator thread does.
+        let mut sink = q.sink();
+        sink(k(1));
+        sink(k(2));
+        sink(k(3));
+        assert_eq!(q.accepted.load(Ordering::Relaxed), 1);
+        assert_eq!(q.refused.load(Ordering::Relaxed), 2);
+        assert_eq!(q.take().map(|k| k.t), Some(1), "the oldest is kept");
+        assert!(q.take().is_none());
+        sink(k(4));
+        assert_eq!(q.take().map(|k| k.t), Some(4), "room again once taken");
     }
 }

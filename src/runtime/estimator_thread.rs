@@ -12,7 +12,8 @@
 //! buffer are fixed rings, the pose goes into shared memory. When every queue is empty the
 //! thread parks until a driver wakes it.
 
-use super::backend::MapOdomCell;
+use super::Wiring;
+use super::backend::{KeyframeQueue, MapOdomCell};
 use super::payload::{DriverHealth, HealthPayload, MAX_DRIVERS, PosePayload, kind};
 use super::published::{PublishedPose, status};
 use super::queue::{Receiver, Wake};
@@ -130,6 +131,7 @@ pub struct EstimatorLoop {
     others: Vec<DriverLink>,
     merge: ReorderBuffer,
     cell: Arc<MapOdomCell>,
+    keyframes: Arc<KeyframeQueue>,
     progress: Arc<Progress>,
     stop: Arc<AtomicBool>,
     seq: u64,
@@ -141,28 +143,32 @@ pub struct EstimatorLoop {
 }
 
 impl EstimatorLoop {
+    /// The loop over `wiring`'s shared handles: the correction cell it reads, the keyframe
+    /// queue the estimator's keyframes go to, the progress it reports, the stop flag.
     pub fn new(
         estimator: Estimator,
         frame: EnuFrame,
         imu: DriverLink,
         others: Vec<DriverLink>,
-        cell: Arc<MapOdomCell>,
-        progress: Arc<Progress>,
-        stop: Arc<AtomicBool>,
+        wiring: &Wiring,
     ) -> Self {
         let mut estimator = estimator;
         // Consumers see the vehicle while it aligns (the start pose, flagged aligning); the
         // back-filled static poses that follow the alignment are past and not published.
         estimator.set_provisional_poses(true);
+        // The sink runs on this thread: it only moves the keyframe into the bounded queue
+        // (a full one refuses and counts, it never waits for the backend).
+        estimator.set_keyframe_sink(wiring.keyframes.sink());
         Self {
             estimator,
             frame,
             imu,
             others,
             merge: ReorderBuffer::with_capacity(MERGE_CAPACITY),
-            cell,
-            progress,
-            stop,
+            cell: Arc::clone(&wiring.cell),
+            keyframes: Arc::clone(&wiring.keyframes),
+            progress: Arc::clone(&wiring.progress),
+            stop: Arc::clone(&wiring.stop),
             seq: 0,
             merge_late: 0,
             last_imu_t: TimeNs::MIN,
@@ -287,6 +293,8 @@ impl EstimatorLoop {
         h.poses = self.seq;
         h.merge_late = self.merge_late;
         h.set_counters(&self.estimator.counters());
+        h.keyframes = self.keyframes.accepted.load(Ordering::Relaxed);
+        h.keyframes_refused = self.keyframes.refused.load(Ordering::Relaxed);
         let links = std::iter::once(&self.imu).chain(self.others.iter());
         let mut count = 0;
         for (slot, l) in h.drivers.iter_mut().zip(links.take(MAX_DRIVERS)) {

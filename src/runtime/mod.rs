@@ -53,6 +53,9 @@ pub struct RunReport {
     pub aligned: bool,
     pub counters: crate::estimator::Counters,
     pub publish_failures: u64,
+    /// Keyframes queued for the backend, and refused by its full queue.
+    pub keyframes: u64,
+    pub keyframes_refused: u64,
 }
 
 /// Handles shared between the runtime's threads.
@@ -105,7 +108,12 @@ impl PoseSink for IceoryxSink {
 
 /// Runs the daemon until the input ends (replay) or `stop` is set (a signal).
 pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunReport> {
-    let wiring = Wiring::new(stop);
+    run_with(cfg, input, &Wiring::new(stop))
+}
+
+/// [`run`] on given handles: whoever holds `wiring` sees the keyframe queue (the backend's
+/// end), the correction cell and the progress while it runs.
+pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunReport> {
     let imu_link;
     let mut others = Vec::new();
     let mut feeders: Vec<live::Driver> = Vec::new();
@@ -157,15 +165,7 @@ pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunRepo
     let estimator = Estimator::new(cfg)?;
     let frame = crate::earth::EnuFrame::new(cfg.origin_geodetic());
     let prefix = cfg.daemon.service_prefix.clone();
-    let looper = EstimatorLoop::new(
-        estimator,
-        frame,
-        imu_link,
-        others,
-        Arc::clone(&wiring.cell),
-        Arc::clone(&wiring.progress),
-        Arc::clone(&wiring.stop),
-    );
+    let looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
     // The publisher's ports live on the estimator thread; it says whether it could create them
     // before any driver starts (a second daemon is refused here).
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<()>>(1);
@@ -228,5 +228,7 @@ pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunRepo
         aligned: estimator.is_aligned(),
         counters: estimator.counters(),
         publish_failures,
+        keyframes: wiring.keyframes.accepted.load(Ordering::Relaxed),
+        keyframes_refused: wiring.keyframes.refused.load(Ordering::Relaxed),
     })
 }

@@ -9,7 +9,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout version of [`PosePayload`] and [`HealthPayload`]; also the services' `version`
 /// attribute. Bumped on any change of a field.
-pub const PAYLOAD_VERSION: u32 = 1;
+pub const PAYLOAD_VERSION: u32 = 2;
 
 /// Pose of the body frame I at IMU rate. Service `<prefix>/pose`.
 #[repr(C)]
@@ -105,7 +105,7 @@ pub struct DriverHealth {
 /// Health and counters at 1 Hz. Service `<prefix>/health`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("minenav::HealthV1")]
+#[type_name("minenav::HealthV2")]
 pub struct HealthPayload {
     pub version: u32,
     /// Status bits of the last pose.
@@ -136,6 +136,10 @@ pub struct HealthPayload {
     pub lidar_scans_unused: u64,
     pub beacons_unused: u64,
     pub target_detections: u64,
+    /// Keyframes queued for the backend.
+    pub keyframes: u64,
+    /// Keyframes refused by a full backend queue (the backend fell behind, or is not there).
+    pub keyframes_refused: u64,
     /// Number of valid entries of `drivers`.
     pub driver_count: u64,
     pub drivers: [DriverHealth; MAX_DRIVERS],
@@ -168,6 +172,8 @@ impl Default for HealthPayload {
             lidar_scans_unused: 0,
             beacons_unused: 0,
             target_detections: 0,
+            keyframes: 0,
+            keyframes_refused: 0,
             driver_count: 0,
             drivers: [DriverHealth::default(); MAX_DRIVERS],
         }
@@ -207,7 +213,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<PosePayload>(), 440);
         assert_eq!(std::mem::align_of::<PosePayload>(), 8);
         assert_eq!(std::mem::size_of::<DriverHealth>(), 112);
-        assert_eq!(std::mem::size_of::<HealthPayload>(), 1088);
+        assert_eq!(std::mem::size_of::<HealthPayload>(), 1104);
         assert_eq!(std::mem::offset_of!(PosePayload, covariance), 152);
     }
 }
