@@ -46,11 +46,61 @@ fn serial(path: &str, baud: u32) -> SerialConfig {
     }
 }
 
+/// The threads of a plan being built, and the links the estimator thread will read.
+struct Threads<'a> {
+    wiring: &'a Wiring,
+    drivers: Vec<Driver>,
+    others: Vec<DriverLink>,
+}
+
+impl Threads<'_> {
+    /// A driver thread named `name` (its queue's name, its log prefix) that [`pump`]s `open`'s
+    /// source through `convert` into a new queue; returns the estimator's link to that queue.
+    fn spawn<S, F, C, M>(
+        &mut self,
+        name: &str,
+        kind: u32,
+        index: u32,
+        paced: bool,
+        open: F,
+        convert: C,
+    ) -> DriverLink
+    where
+        S: Source,
+        F: FnMut() -> Result<S> + Send + 'static,
+        C: FnMut(Stamped<S::Item>) -> M + Send + 'static,
+        M: IntoIterator<Item = Measurement>,
+    {
+        let (tx, health, link) = self.wiring.link(name, kind, index);
+        let label = name.to_string();
+        self.drivers.push((
+            name.replace('/', "-"),
+            Box::new(move || pump(&label, open, convert, &tx, &health, paced)),
+        ));
+        link
+    }
+
+    /// A driver other than the IMU.
+    fn add<S, F, C, M>(&mut self, name: &str, kind: u32, index: u32, open: F, convert: C)
+    where
+        S: Source,
+        F: FnMut() -> Result<S> + Send + 'static,
+        C: FnMut(Stamped<S::Item>) -> M + Send + 'static,
+        M: IntoIterator<Item = Measurement>,
+    {
+        let link = self.spawn(name, kind, index, false, open, convert);
+        self.others.push(link);
+    }
+}
+
 /// Builds the drivers the config asks for. Fails, naming the key, if a device is
 /// misconfigured; a device that is merely absent is waited for by its thread.
 pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
-    let mut drivers: Vec<Driver> = Vec::new();
-    let mut others = Vec::new();
+    let mut t = Threads {
+        wiring,
+        drivers: Vec::new(),
+        others: Vec::new(),
+    };
 
     let Some(device) = cfg.imu.device.clone() else {
         bail!(
@@ -61,101 +111,73 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
         bail!("`imu.protocol` = {:?}: allowed: \"kvh\"", cfg.imu.protocol);
     }
     KvhDecoder::new(cfg.imu.kvh.clone()).context("`[imu.kvh]`")?;
-    let (tx, health, imu) = wiring.link("imu", kind::IMU, 0);
     let (kvh, baud) = (cfg.imu.kvh.clone(), cfg.imu.baud);
-    drivers.push((
-        "imu".into(),
-        Box::new(move || {
-            pump(
-                "imu",
-                || {
-                    Ok(StreamSource::new(
-                        KvhDecoder::new(kvh.clone())?,
-                        LiveSerial::open(&serial(&device, baud))?,
-                    ))
-                },
-                imu_measurement,
-                &tx,
-                &health,
-                false,
-            )
-        }),
-    ));
+    let imu = t.spawn(
+        "imu",
+        kind::IMU,
+        0,
+        false,
+        move || {
+            Ok(StreamSource::new(
+                KvhDecoder::new(kvh.clone())?,
+                LiveSerial::open(&serial(&device, baud))?,
+            ))
+        },
+        imu_measurement,
+    );
 
     if let Some(can) = cfg.wheel.can.clone() {
         let counters = can.counters().context("`[wheel.can]`")?;
-        let (tx, health, link) = wiring.link("wheel", kind::WHEEL, 0);
-        others.push(link);
+        let decoder = move || WheelDecoder::new(counters.clone());
         if let Some(path) = cfg.wheel.candump.clone() {
-            drivers.push((
-                "wheel".into(),
-                Box::new(move || {
-                    pump(
-                        "wheel",
-                        || {
-                            CandumpSource::open(
-                                &path,
-                                WheelDecoder::new(counters.clone()),
-                                ClockMap::new(ClockConfig::default())?,
-                            )
-                        },
-                        wheel_measurement,
-                        &tx,
-                        &health,
-                        true,
-                    )
-                }),
-            ));
+            // A recording in place of the bus: paced by its own times.
+            let link = t.spawn(
+                "wheel",
+                kind::WHEEL,
+                0,
+                true,
+                move || {
+                    CandumpSource::open(&path, decoder(), ClockMap::new(ClockConfig::default())?)
+                },
+                wheel_measurement,
+            );
+            t.others.push(link);
         } else {
             let Some(interface) = can.interface.clone() else {
                 bail!("`[wheel.can]` needs `interface` (e.g. \"can0\") or `wheel.candump`");
             };
-            drivers.push((
-                "wheel".into(),
-                Box::new(move || {
-                    pump(
-                        "wheel",
-                        || {
-                            SocketCanSource::open(
-                                &interface,
-                                Duration::from_millis(50),
-                                WheelDecoder::new(counters.clone()),
-                                ClockMap::new(ClockConfig::default())?,
-                            )
-                        },
-                        wheel_measurement,
-                        &tx,
-                        &health,
-                        false,
+            t.add(
+                "wheel",
+                kind::WHEEL,
+                0,
+                move || {
+                    SocketCanSource::open(
+                        &interface,
+                        Duration::from_millis(50),
+                        decoder(),
+                        ClockMap::new(ClockConfig::default())?,
                     )
-                }),
-            ));
+                },
+                wheel_measurement,
+            );
         }
     }
 
     if let Some(device) = cfg.uwb.device.clone() {
-        let (tx, health, link) = wiring.link("uwb", kind::UWB, 0);
-        others.push(link);
         let baud = cfg.uwb.baud;
         match cfg.uwb.protocol.as_str() {
-            "tag-line" => drivers.push((
-                "uwb".into(),
-                Box::new(move || {
-                    pump(
-                        "uwb",
-                        || {
-                            Ok(StreamSource::new(
-                                TagLineDecoder::new(ClockConfig::default())?,
-                                LiveSerial::open(&serial(&device, baud))?,
-                            ))
-                        },
-                        beacon_measurement,
-                        &tx,
-                        &health,
-                        false,
-                    )
-                }),
-            )),
+            "tag-line" => t.add(
+                "uwb",
+                kind::UWB,
+                0,
+                move || {
+                    Ok(StreamSource::new(
+                        TagLineDecoder::new(ClockConfig::default())?,
+                        LiveSerial::open(&serial(&device, baud))?,
+                    ))
+                },
+                beacon_measurement,
+            ),
             "dwm1001" => {
                 let poll = DwmPollConfig {
                     // Short reads: a request falls due while the thread waits for bytes.
@@ -166,20 +188,13 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
                     rate_hz: cfg.uwb.rate_hz,
                     response_timeout_ms: cfg.uwb.response_timeout_ms,
                 };
-                let targets = cfg.targets.clone();
-                drivers.push((
-                    "uwb".into(),
-                    Box::new(move || {
-                        pump(
-                            "uwb",
-                            || DwmPoller::open(&poll, ClockConfig::default()),
-                            dwm_beacons(targets),
-                            &tx,
-                            &health,
-                            false,
-                        )
-                    }),
-                ));
+                t.add(
+                    "uwb",
+                    kind::UWB,
+                    0,
+                    move || DwmPoller::open(&poll, ClockConfig::default()),
+                    dwm_beacons(cfg.targets.clone()),
+                );
             }
             other => bail!(
                 "`uwb.protocol` = {other:?}: allowed: {}",
@@ -190,27 +205,19 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
 
     if let Some(device) = cfg.gnss.device.clone() {
         NmeaDecoder::new(cfg.gnss.nmea.clone()).context("`[gnss.nmea]`")?;
-        let (tx, health, link) = wiring.link("gnss", kind::GNSS, 0);
-        others.push(link);
         let (nmea, baud) = (cfg.gnss.nmea.clone(), cfg.gnss.baud);
-        drivers.push((
-            "gnss".into(),
-            Box::new(move || {
-                pump(
-                    "gnss",
-                    || {
-                        Ok(StreamSource::new(
-                            NmeaDecoder::new(nmea.clone())?,
-                            LiveSerial::open(&serial(&device, baud))?,
-                        ))
-                    },
-                    gnss_measurement,
-                    &tx,
-                    &health,
-                    false,
-                )
-            }),
-        ));
+        t.add(
+            "gnss",
+            kind::GNSS,
+            0,
+            move || {
+                Ok(StreamSource::new(
+                    NmeaDecoder::new(nmea.clone())?,
+                    LiveSerial::open(&serial(&device, baud))?,
+                ))
+            },
+            gnss_measurement,
+        );
     }
 
     for (i, l) in cfg.lidars.iter().enumerate() {
@@ -229,9 +236,7 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
         let sensor: IpAddr = sensor.parse().with_context(|| {
             format!("`{key}.sensor_address` = {sensor:?}: expected an IP address")
         })?;
-        let (tx, health, link) = wiring.link(&format!("lidar/{}", l.name), kind::LIDAR, i as u32);
-        others.push(link);
-        let name = l.name.clone();
+        let (queue, name) = (format!("lidar/{}", l.name), l.name.clone());
         if l.model == "hap" {
             let (IpAddr::V4(sensor), true) = (sensor, addr.is_ipv4()) else {
                 bail!("`{key}.address`, `{key}.sensor_address`: a Livox HAP speaks IPv4 only");
@@ -245,19 +250,13 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
                 ack_timeout_ms: 500,
                 attempts: 3,
             };
-            drivers.push((
-                format!("lidar-{name}"),
-                Box::new(move || {
-                    pump(
-                        "lidar",
-                        || HapSource::open(&hap),
-                        |s| livox_measurement(&name, s),
-                        &tx,
-                        &health,
-                        false,
-                    )
-                }),
-            ));
+            t.add(
+                &queue,
+                kind::LIDAR,
+                i as u32,
+                move || HapSource::open(&hap),
+                move |s| livox_measurement(&name, s),
+            );
             continue;
         }
         let Some(meta) = &l.metadata else {
@@ -265,32 +264,26 @@ pub fn plan(cfg: &Config, wiring: &Wiring) -> Result<LivePlan> {
         };
         let info = SensorInfo::from_file(meta)
             .with_context(|| format!("`{key}.metadata` = {}", meta.display()))?;
-        drivers.push((
-            format!("lidar-{name}"),
-            Box::new(move || {
-                pump(
-                    "lidar",
-                    || {
-                        Ok(UdpLidarSource::bind(
-                            addr,
-                            FrameAssembler::new(&info, true),
-                            ClockConfig::default(),
-                            Duration::from_millis(100),
-                        )?
-                        .accept_only(sensor))
-                    },
-                    |s| lidar_measurement(&name, s),
-                    &tx,
-                    &health,
-                    false,
-                )
-            }),
-        ));
+        t.add(
+            &queue,
+            kind::LIDAR,
+            i as u32,
+            move || {
+                Ok(UdpLidarSource::bind(
+                    addr,
+                    FrameAssembler::new(&info, true),
+                    ClockConfig::default(),
+                    Duration::from_millis(100),
+                )?
+                .accept_only(sensor))
+            },
+            move |s| lidar_measurement(&name, s),
+        );
     }
     Ok(LivePlan {
         imu,
-        others,
-        drivers,
+        others: t.others,
+        drivers: t.drivers,
     })
 }
 
