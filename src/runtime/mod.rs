@@ -156,7 +156,7 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
             ));
         }
         Input::Live => {
-            let plan = live::plan(cfg, &wiring)?;
+            let plan = live::plan(cfg, wiring)?;
             imu_link = plan.imu;
             others = plan.others;
             feeders = plan.drivers;
