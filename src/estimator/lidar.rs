@@ -153,6 +153,8 @@ pub struct LidarOdometry {
     pool: Option<rayon::ThreadPool>,
     /// Time of the last accepted (or map-seeding) sweep.
     last_good: Option<TimeNs>,
+    /// Time of the last sweep registered (an accepted update).
+    last_registered: Option<TimeNs>,
     degenerate: bool,
     last_keyframe: Option<Isometry3<f64>>,
     keyframe_sink: Option<Box<dyn FnMut(Keyframe) + Send>>,
@@ -200,6 +202,7 @@ impl LidarOdometry {
             planes: Vec::new(),
             pool,
             last_good: None,
+            last_registered: None,
             degenerate: false,
             last_keyframe: None,
             keyframe_sink: None,
@@ -229,6 +232,11 @@ impl LidarOdometry {
 
     pub fn degenerate(&self) -> bool {
         self.degenerate
+    }
+
+    /// Time of the last sweep registered against the map.
+    pub fn last_registered(&self) -> Option<TimeNs> {
+        self.last_registered
     }
 
     /// Seconds since the last sweep the LiDAR was used for (since navigation began if none).
@@ -382,6 +390,7 @@ impl LidarOdometry {
             match result {
                 UpdateOutcome::Accepted { .. } => {
                     self.counters.updates += 1;
+                    self.last_registered = Some(t_end);
                     "updated"
                 }
                 _ => {

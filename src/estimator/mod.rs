@@ -472,10 +472,12 @@ impl Estimator {
         let Phase::Navigating(n) = &mut self.phase else {
             return;
         };
+        let lidar_registered = self.lidar.as_ref().and_then(|l| l.last_registered());
         self.gate.apply(
             &mut n.filter,
             w,
             &n.at,
+            lidar_registered,
             &self.cfg,
             &mut self.counters,
             &mut self.logged,

@@ -1,7 +1,8 @@
 //! The wheel update's policy: the χ² gate against slip (with the tail probability of
 //! `wheel.gate_chi2` at 3 dof kept for the 1-row model when the non-holonomic constraints are
 //! off), and the lock-out recovery — after `wheel.gate_recovery_s` of uninterrupted rejections
-//! the filter, not the wheels, is taken to be wrong.
+//! the filter, not the wheels, is taken to be wrong, unless the LiDAR has been registering
+//! meanwhile: then the filter's confidence is the LiDAR's and the wheels are the ones slipping.
 
 use super::{Counters, LOG_RECOVERY, LOG_SLIP, Logged};
 use crate::config::Config;
@@ -38,11 +39,14 @@ impl WheelGate {
     }
 
     /// Updates the filter with the wheel speed `w`; the filter stands at `w.t` on sample `at`.
+    /// `lidar_registered` is the time of the last sweep the LiDAR registered, if any.
+    #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &mut self,
         f: &mut Eskf,
         w: &WheelSpeed,
         at: &ImuSample,
+        lidar_registered: Option<TimeNs>,
         cfg: &Config,
         counters: &mut Counters,
         logged: &mut Logged,
@@ -73,6 +77,8 @@ impl WheelGate {
             UpdateOutcome::Rejected { chi2 } => {
                 counters.wheel_rejected_gate += 1;
                 let since = *self.rejected_since.get_or_insert(w.t);
+                // The recovery clock runs only while nothing else holds the pose.
+                let since = since.max(lidar_registered.unwrap_or(i64::MIN));
                 if (w.t - since) as f64 * 1e-9 < cfg.wheel.gate_recovery_s {
                     logged.once(
                         LOG_SLIP,
@@ -124,6 +130,64 @@ pub fn chi2_1dof_with_the_tail_of_3dof(g3: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::earth::{EnuFrame, Geodetic};
+    use crate::filter::{Cov, ProcessNoise, State};
+    use crate::ins::Mechanization;
+    use nalgebra::{Matrix3, Vector3};
+
+    /// A filter sure it stands still, and wheels that say 1 m/s for 5 s (slip, or a filter
+    /// gone wrong): without the LiDAR the gate gives up after `gate_recovery_s` and trusts the
+    /// wheels; with the LiDAR registering all along it never does.
+    #[test]
+    fn a_registering_lidar_keeps_the_gate_from_giving_in_to_slipping_wheels() {
+        let cfg = Config::from_toml_str(
+            "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n",
+            "t",
+        )
+        .unwrap();
+        let run = |lidar: bool| {
+            let mech = Mechanization::new(
+                EnuFrame::new(Geodetic::from_degrees(39.0, 110.0, 1200.0)),
+                true,
+            );
+            let noise = ProcessNoise::from_config(&cfg.imu, &cfg.wheel, &cfg.lidar_odometry);
+            let state = State::new(Vector3::zeros(), Matrix3::identity(), Vector3::zeros());
+            let mut f = Eskf::new(state, Cov::identity() * 1e-8, mech, noise);
+            let mut gate = WheelGate::new(&cfg).unwrap();
+            let (mut counters, mut logged) = (Counters::default(), Logged::default());
+            for k in 0..500i64 {
+                let t = k * 10_000_000;
+                let at = ImuSample {
+                    t,
+                    gyro: Vector3::zeros(),
+                    accel: Vector3::new(0.0, 0.0, 9.8),
+                };
+                let w = WheelSpeed {
+                    t,
+                    dt: 0.01,
+                    speed: 1.0,
+                    still: false,
+                    sigma: 0.01,
+                };
+                let registered = lidar.then_some(t - 50_000_000);
+                gate.apply(
+                    &mut f,
+                    &w,
+                    &at,
+                    registered,
+                    &cfg,
+                    &mut counters,
+                    &mut logged,
+                );
+            }
+            counters
+        };
+        let alone = run(false);
+        assert_eq!(alone.wheel_gate_recoveries, 1, "{alone:?}");
+        let with_lidar = run(true);
+        assert_eq!(with_lidar.wheel_gate_recoveries, 0);
+        assert_eq!(with_lidar.wheel_rejected_gate, 500);
+    }
 
     /// 99.9 %: χ²₃ 16.266, χ²₁ 10.828; 95 %: 7.815 and 3.841 (standard tables).
     #[test]

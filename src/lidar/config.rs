@@ -75,7 +75,7 @@ impl Default for OdometryConfig {
             keyframe_angle_deg: 10.0,
             timeout_s: 1.0,
             map_drift_deg_per_sqrt_m: 0.001,
-            map_drift_m_per_sqrt_m: 0.001,
+            map_drift_m_per_sqrt_m: 0.0001,
         }
     }
 }
