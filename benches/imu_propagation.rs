@@ -1,4 +1,4 @@
-//! Time per IMU sample: nominal state (mechanization) + 16×16 covariance propagation, and the
+//! Time per IMU sample: nominal state (mechanization) + 22×22 covariance propagation, and the
 //! estimator's whole per-sample path. Target (issue 3): ≤ 5 µs per sample on the 2-core machine.
 
 use criterion::{Criterion, criterion_group, criterion_main};

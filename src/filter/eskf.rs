@@ -272,13 +272,17 @@ impl Eskf {
         let metres = self.x.nav.v.norm() * dt;
         self.x.nav = self.mech.propagate(&self.x.nav, &inc);
         // F P Fᵀ where only the first 9 rows of F (position, attitude, velocity) differ from
-        // the identity: 45 % of the dense product's work.
-        let f_top = f_mat.fixed_rows::<9>(0);
+        // the identity, and those rows are zero past the accelerometer bias (nothing in the
+        // INS depends on the wheel scale or the map): 9 × 15 blocks, a quarter of the dense
+        // product's work.
+        const K: usize = idx::S;
+        let f_top = f_mat.fixed_view::<9, K>(0, 0);
         let mut fp = self.p;
-        fp.fixed_rows_mut::<9>(0).copy_from(&(f_top * self.p));
+        fp.fixed_rows_mut::<9>(0)
+            .copy_from(&(f_top * self.p.fixed_rows::<K>(0)));
         let mut next = fp;
         next.fixed_columns_mut::<9>(0)
-            .copy_from(&(fp * f_top.transpose()));
+            .copy_from(&(fp.fixed_columns::<K>(0) * f_top.transpose()));
         self.p = next;
         self.add_process_noise(dt, metres);
         if self.healthy() {
@@ -288,8 +292,9 @@ impl Eskf {
         }
     }
 
-    /// Error-state transition over one interval, linearised at the state before it. Rows 9..16
-    /// (biases, scale factor) are the identity; `propagate` relies on that.
+    /// Error-state transition over one interval, linearised at the state before it. Rows 9..N
+    /// (biases, scale factor, map) are the identity and rows 0..9 are zero from column 15 on;
+    /// `propagate` relies on both.
     pub fn transition(&self, u: &ImuIncrement) -> Cov {
         let h = u.dt;
         let w = (u.w0 + u.w1) * 0.5;
