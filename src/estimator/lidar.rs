@@ -99,7 +99,8 @@ pub struct Keyframe {
     pub t: TimeNs,
     /// Pose of I in G at `t`, the frontend's (REP-105 `odom`).
     pub t_odom_body: Isometry3<f64>,
-    /// Covariance of that pose, (δp in G [m], δθ in I [rad]).
+    /// Covariance of that pose in G, (δp in G [m], δθ in I [rad]): the filter's and the local
+    /// map's start offset (`Eskf::pose_covariance`), as published.
     pub covariance: Matrix6<f64>,
     /// The sweep's points after deskewing and downsampling, in I at `t`, m.
     pub points: Vec<[f32; 3]>,

@@ -63,7 +63,8 @@ pub struct PoseEstimate {
     pub velocity: Vector3<f64>,
     /// Bias-corrected angular rate of I relative to G, in I, rad/s.
     pub angular_rate: Vector3<f64>,
-    /// Covariance of the pose error [δp (G, m), δθ (I, rad)] (the error state's first block).
+    /// Covariance of the pose error in G [δp (G, m), δθ (I, rad)]: the error state's first block
+    /// plus the local map's start offset (`Eskf::pose_covariance`).
     pub covariance: Matrix6<f64>,
     /// [`status`] bits.
     pub status: u32,
