@@ -78,7 +78,7 @@ fn register(
     cfg: &OdometryConfig,
 ) -> (UpdateOutcome, minenav::lidar::RegistrationStats) {
     let mut planes = vec![Plane::default(); scan.len()];
-    let mut model = PointToPlane::new(scan, map, cfg, &mut planes, None);
+    let mut model = PointToPlane::new(scan, map, cfg, &mut planes, 1);
     let outcome = f.update(&mut model, 10, None);
     (outcome, model.stats)
 }

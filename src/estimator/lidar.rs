@@ -19,7 +19,7 @@ use crate::lidar::{
     RegistrationStats, SweepPoint, VoxelMap,
 };
 use crate::sensors::{LidarScan, TimeNs};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion};
 use serde::Serialize;
 use std::time::Instant;
@@ -151,7 +151,7 @@ pub struct LidarOdometry {
     history: PoseHistory,
     map: VoxelMap,
     planes: Vec<Plane>,
-    pool: Option<rayon::ThreadPool>,
+    threads: usize,
     /// Time of the last accepted (or map-seeding) sweep.
     last_good: Option<TimeNs>,
     /// Time of the last sweep registered (an accepted update).
@@ -174,15 +174,12 @@ impl LidarOdometry {
             .map(|l| Ok((l.name.clone(), l.t_i_l()?)))
             .collect::<Result<Vec<_>>>()?;
         anyhow::ensure!(lidars.len() <= 64, "at most 64 LiDARs");
-        let pool = match odo.threads {
-            1 => None,
-            n => Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .thread_name(|i| format!("minenav-lidar-{i}"))
-                    .build()
-                    .context("cannot start the LiDAR threads")?,
-            ),
+        // The registration's threads: this one and `threads − 1` scoped workers per pass.
+        // (A rayon pool's sleeping workers, woken for each ~1 ms pass after the rest of a
+        // sweep's 100 ms, often did not join in on this 2-core machine: no faster than one.)
+        let threads = match odo.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
         };
         // Two seconds of IMU steps (with room for the interpolated stops at measurements).
         let history = PoseHistory::new((cfg.imu.rate_hz * 2.0 * 3.0) as usize + 64);
@@ -201,7 +198,7 @@ impl LidarOdometry {
             history,
             map: VoxelMap::new(&odo),
             planes: Vec::new(),
-            pool,
+            threads,
             last_good: None,
             last_registered: None,
             degenerate: false,
@@ -384,7 +381,7 @@ impl LidarOdometry {
                 &self.map,
                 &self.cfg,
                 &mut self.planes,
-                self.pool.as_ref(),
+                self.threads,
             );
             let result = f.update(&mut model, max_iter, None);
             stats = model.stats;

@@ -26,7 +26,6 @@ use super::voxel_map::{Neighbours, VoxelMap};
 use super::{OdometryConfig, SweepPoint};
 use crate::filter::{ErrorVec, MeasurementModel, NormalEquations, State, idx, map_coupling};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
-use rayon::prelude::*;
 use serde::Serialize;
 
 /// The plane a point was associated with (`valid` false: none, or an outlier).
@@ -64,7 +63,7 @@ pub struct PointToPlane<'a> {
     map: &'a VoxelMap,
     cfg: &'a OdometryConfig,
     planes: &'a mut [Plane],
-    pool: Option<&'a rayon::ThreadPool>,
+    threads: usize,
     search: bool,
     converged_steps: u32,
     pub stats: RegistrationStats,
@@ -97,7 +96,7 @@ impl<'a> PointToPlane<'a> {
         map: &'a VoxelMap,
         cfg: &'a OdometryConfig,
         planes: &'a mut [Plane],
-        pool: Option<&'a rayon::ThreadPool>,
+        threads: usize,
     ) -> Self {
         assert_eq!(points.len(), planes.len());
         Self {
@@ -105,7 +104,7 @@ impl<'a> PointToPlane<'a> {
             map,
             cfg,
             planes,
-            pool,
+            threads,
             search: true,
             converged_steps: 0,
             stats: RegistrationStats {
@@ -183,21 +182,48 @@ impl MeasurementModel for PointToPlane<'_> {
     fn accumulate(&mut self, x: &State, eq: &mut NormalEquations) -> bool {
         let (search, map, cfg, points) = (self.search, self.map, self.cfg, self.points);
         let planes = &mut *self.planes;
-        let work = |(pts, pls): (&[SweepPoint], &mut [Plane])| chunk(x, map, cfg, pts, pls, search);
-        let partials: Vec<Sums> = match self.pool {
-            Some(pool) => pool.install(|| {
-                points
-                    .par_chunks(CHUNK)
-                    .zip(planes.par_chunks_mut(CHUNK))
-                    .map(work)
-                    .collect()
-            }),
-            None => points
-                .chunks(CHUNK)
-                .zip(planes.chunks_mut(CHUNK))
-                .map(work)
-                .collect(),
+        let chunks = points.len().div_ceil(CHUNK);
+        let mut partials = vec![Sums::zero(); chunks];
+        let fill = |pts: &[SweepPoint], pls: &mut [Plane], out: &mut [Sums]| {
+            for ((p, l), o) in pts.chunks(CHUNK).zip(pls.chunks_mut(CHUNK)).zip(out) {
+                *o = chunk(x, map, cfg, p, l, search);
+            }
         };
+        let threads = self.threads.clamp(1, chunks.max(1));
+        if threads == 1 {
+            fill(points, planes, &mut partials);
+        } else {
+            // Contiguous runs of chunks, the first on this thread; the partial sums are the
+            // same chunk by chunk as on one thread.
+            let per = chunks.div_ceil(threads);
+            let fill = &fill;
+            let mut spawn_failed = false;
+            std::thread::scope(|scope| {
+                let mut runs = points
+                    .chunks(per * CHUNK)
+                    .zip(planes.chunks_mut(per * CHUNK))
+                    .zip(partials.chunks_mut(per));
+                let first = runs.next();
+                for ((p, l), o) in runs {
+                    let spawned = std::thread::Builder::new()
+                        .name("minenav-lidar".into())
+                        .spawn_scoped(scope, move || fill(p, l, o));
+                    if let Err(e) = spawned {
+                        tracing::warn!(
+                            "LiDAR worker thread not started ({e}): this sweep on one thread"
+                        );
+                        spawn_failed = true;
+                    }
+                }
+                if let Some(((p, l), o)) = first {
+                    fill(p, l, o);
+                }
+            });
+            if spawn_failed {
+                // Every chunk again on this thread (a chunk's work is idempotent).
+                fill(points, planes, &mut partials);
+            }
+        }
         let mut total = Sums::zero();
         for p in &partials {
             total.lambda += p.lambda;
