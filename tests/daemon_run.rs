@@ -239,37 +239,35 @@ fn a_second_daemon_on_the_same_services_is_refused() {
     assert!(st.success(), "first daemon did not stop cleanly: {st}");
 }
 
+/// Writes `text` to `path` and runs `minenav ARGS path`: (success, stderr).
+fn run_on_config(args: &[&str], path: &Path, text: &str) -> (bool, String) {
+    std::fs::write(path, text).unwrap();
+    let out = Command::new(BIN).args(args).arg(path).output().unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 #[test]
 fn check_config_prints_every_error_with_key_and_line() {
     let dir = tempfile::tempdir().expect("tempdir");
     let bad = dir.path().join("bad.toml");
-    std::fs::write(
-        &bad,
+    let check = |text: &str| run_on_config(&["check-config"], &bad, text);
+    let (ok, err) = check(
         "[origin]\nlatitude_deg = 95.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
          [wheel]\nradius_m = -1.0\n[daemon]\nservice_prefix = \"minenav\"\n",
-    )
-    .unwrap();
-    let out = Command::new(BIN)
-        .arg("check-config")
-        .arg(&bad)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    );
+    assert!(!ok);
     assert!(err.contains("bad.toml:2: `origin.latitude_deg`"), "{err}");
     assert!(err.contains("bad.toml:6: `wheel.radius_m`"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     // A wrong key in a device section names it and its line; so does `run`.
-    std::fs::write(
-        &bad,
-        "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
-         [imu]\ndevice = \"/dev/ttyUSB0\"\n[imu.kvh]\nformat = \"a\"\nbaud_rate = 5\n",
-    )
-    .unwrap();
-    for cmd in [vec!["check-config"], vec!["run", "--config"]] {
-        let out = Command::new(BIN).args(&cmd).arg(&bad).output().unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success());
+    let device = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
+                  [imu]\ndevice = \"/dev/ttyUSB0\"\n[imu.kvh]\nformat = \"a\"\nbaud_rate = 5\n";
+    for cmd in [&["check-config"][..], &["run", "--config"][..]] {
+        let (ok, err) = run_on_config(cmd, &bad, device);
+        assert!(!ok);
         assert!(
             err.contains("bad.toml:9") && err.contains("baud_rate"),
             "{cmd:?}: {err}"
@@ -278,53 +276,27 @@ fn check_config_prints_every_error_with_key_and_line() {
     // The devices that speak only when spoken to: the DWM1001's settings, the HAP's address.
     let head = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
                 [imu]\ndevice = \"/dev/ttyUSB0\"\n";
-    std::fs::write(
-        &bad,
-        format!("{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1000\"\nrate_hz = 0.0\n"),
-    )
-    .unwrap();
-    let out = Command::new(BIN)
-        .arg("check-config")
-        .arg(&bad)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    let (ok, err) = check(&format!(
+        "{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1000\"\nrate_hz = 0.0\n"
+    ));
+    assert!(!ok);
     assert!(
         err.contains("bad.toml:9: `uwb.protocol`: unknown protocol \"dwm1000\""),
         "{err}"
     );
     assert!(err.contains("bad.toml:10: `uwb.rate_hz`"), "{err}");
-    std::fs::write(
-        &bad,
-        format!("{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1001\"\n"),
-    )
-    .unwrap();
-    let out = Command::new(BIN)
-        .arg("check-config")
-        .arg(&bad)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (_, err) = check(&format!(
+        "{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1001\"\n"
+    ));
     assert!(
         err.contains("bad.toml:9: `uwb.protocol`: \"dwm1001\" needs [[target]]"),
         "{err}"
     );
-    std::fs::write(
-        &bad,
-        format!(
-            "{head}[[lidar]]\nname = \"hap\"\nmodel = \"hap\"\naddress = \"[::1]:57000\"\n\
-             sensor_address = \"::1\"\n"
-        ),
-    )
-    .unwrap();
-    let out = Command::new(BIN)
-        .arg("check-config")
-        .arg(&bad)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    let (ok, err) = check(&format!(
+        "{head}[[lidar]]\nname = \"hap\"\nmodel = \"hap\"\naddress = \"[::1]:57000\"\n\
+         sensor_address = \"::1\"\n"
+    ));
+    assert!(!ok);
     assert!(
         err.contains("`lidar[0].address`") && err.contains("IPv4"),
         "{err}"

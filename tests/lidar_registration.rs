@@ -184,8 +184,8 @@ fn a_featureless_corridor_does_not_move_the_state_along_its_axis() {
 /// The map is built from the filter's own pose, which is 0.1 m and 1° off in G. The LiDAR
 /// measures the vehicle against that map, which carries the same error: the update puts the
 /// vehicle right relative to the map, and the pose covariance it reports stays as unsure of
-/// where the vehicle is in G as before (the filter's own covariance, relative to the map, went
-/// from 2.9° to 0.06° before the start pose's error was kept).
+/// where the vehicle is in G as before (the filter's own heading σ, relative to the map, goes
+/// from 2.9° to 0.005°; before the start pose's error was kept, that was what it reported).
 #[test]
 fn a_map_built_from_the_filters_own_pose_gives_no_fix_in_g() {
     let cfg = OdometryConfig {

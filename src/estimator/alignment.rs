@@ -324,14 +324,13 @@ fn prior(
     set(idx::BA, 3, imu.accelerometer_bias);
     set(idx::S, 1, cfg.wheel.scale_factor_sigma);
     // No LiDAR map yet (the first sweep starts one, `Eskf::start_map`): its block only has to
-    // be positive definite until then — a metre of its drift.
-    let lo = &cfg.lidar_odometry;
-    set(
-        idx::MR,
-        3,
-        lo.map_drift_deg_per_sqrt_m.to_radians().max(1e-7),
-    );
-    set(idx::MT, 3, lo.map_drift_m_per_sqrt_m.max(1e-7));
+    // be positive definite until then — a metre of its drift, as `start_map` sets it.
+    let (rot, trans) =
+        ProcessNoise::from_config(&cfg.imu, &cfg.wheel, &cfg.lidar_odometry).map_variances(1.0);
+    for k in 0..3 {
+        p[(idx::MR + k, idx::MR + k)] = rot;
+        p[(idx::MT + k, idx::MT + k)] = trans;
+    }
     p
 }
 

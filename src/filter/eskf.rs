@@ -69,10 +69,10 @@ impl ProcessNoise {
         }
     }
 
-    /// Variances of the map's rotation and translation errors over `metres` of travel. Kept
-    /// above a floor so that a map tied to the pose it was built from (a singular block)
-    /// leaves the covariance positive definite.
-    fn map_variances(&self, metres: f64) -> (f64, f64) {
+    /// Variances of the map's rotation and translation drift over `metres` of travel. Kept
+    /// above a floor so that a map that does not drift (`map_drift_* = 0`) leaves the
+    /// covariance positive definite.
+    pub fn map_variances(&self, metres: f64) -> (f64, f64) {
         const FLOOR: f64 = 1e-14;
         (
             (self.map_rotation_rw.powi(2) * metres).max(FLOOR),
