@@ -36,6 +36,8 @@ pub struct Config {
     pub target_detection: crate::targets::DetectorConfig,
     #[serde(default)]
     pub lidar_odometry: crate::lidar::OdometryConfig,
+    #[serde(default)]
+    pub backend: crate::backend::BackendConfig,
     #[serde(default, rename = "lidar", skip_serializing_if = "Vec::is_empty")]
     pub lidars: Vec<LidarConfig>,
     #[serde(default, rename = "target", skip_serializing_if = "Vec::is_empty")]
@@ -327,6 +329,8 @@ pub struct EnableConfig {
     pub zupt: bool,
     pub lidar: bool,
     pub targets: bool,
+    /// Loop closures in the backend (confirmed by targets).
+    pub loops: bool,
     pub gnss: bool,
 }
 
@@ -339,6 +343,7 @@ impl Default for EnableConfig {
             zupt: true,
             lidar: true,
             targets: true,
+            loops: true,
             gnss: true,
         }
     }
@@ -346,13 +351,14 @@ impl Default for EnableConfig {
 
 impl EnableConfig {
     /// The names `--disable` accepts, with the switch each turns off.
-    pub const NAMES: [&'static str; 7] = [
+    pub const NAMES: [&'static str; 8] = [
         "earth-rate",
         "wheels",
         "nonholonomic",
         "zupt",
         "lidar",
         "targets",
+        "loops",
         "gnss",
     ];
 
@@ -365,6 +371,7 @@ impl EnableConfig {
             "zupt" => &mut self.zupt,
             "lidar" => &mut self.lidar,
             "targets" => &mut self.targets,
+            "loops" => &mut self.loops,
             "gnss" => &mut self.gnss,
             other => bail!(
                 "unknown part {other:?} to disable; allowed: {}",
@@ -877,6 +884,61 @@ impl Config {
                 );
             }
         }
+        let b = &self.backend;
+        for (k, v) in [
+            ("beacon_window_s", b.beacon_window_s),
+            ("target_gate_chi2", b.target_gate_chi2),
+            ("survey_mismatch_m", b.survey_mismatch_m),
+            ("visit_gap_s", b.visit_gap_s),
+            ("position_huber", b.position_huber),
+            ("loop_voxel_m", b.loop_voxel_m),
+            ("loop_point_sigma_m", b.loop_point_sigma_m),
+            ("loop_max_rms_m", b.loop_max_rms_m),
+            ("loop_max_correction_m", b.loop_max_correction_m),
+            ("loop_max_correction_deg", b.loop_max_correction_deg),
+            ("loop_effective_rows", b.loop_effective_rows),
+            ("loop_huber", b.loop_huber),
+            ("gnss_sigma_floor_m", b.gnss_sigma_floor_m),
+            ("odometry_sigma_m_min", b.odometry_sigma_m_min),
+            ("odometry_sigma_deg_min", b.odometry_sigma_deg_min),
+        ] {
+            check(
+                positive(v),
+                vec![Key("backend"), Key(k)],
+                "must be a positive number".into(),
+            );
+        }
+        for (k, v) in [
+            ("odometry_sigma_m_per_sqrt_m", b.odometry_sigma_m_per_sqrt_m),
+            (
+                "odometry_sigma_deg_per_sqrt_m",
+                b.odometry_sigma_deg_per_sqrt_m,
+            ),
+            ("sighting_sigma_floor_m", b.sighting_sigma_floor_m),
+            ("loop_min_separation_s", b.loop_min_separation_s),
+            ("gnss_min_interval_s", b.gnss_min_interval_s),
+        ] {
+            check(
+                non_negative(v),
+                vec![Key("backend"), Key(k)],
+                "must be a number ≥ 0".into(),
+            );
+        }
+        check(
+            (0.0..=1.0).contains(&b.loop_min_inlier_fraction),
+            vec![Key("backend"), Key("loop_min_inlier_fraction")],
+            "must be in [0, 1]".into(),
+        );
+        check(
+            (1..=1000).contains(&b.loop_max_iterations),
+            vec![Key("backend"), Key("loop_max_iterations")],
+            "must be in 1…1000".into(),
+        );
+        check(
+            b.loop_submap_keyframes <= 100,
+            vec![Key("backend"), Key("loop_submap_keyframes")],
+            "must be at most 100".into(),
+        );
         out
     }
 }

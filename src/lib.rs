@@ -4,6 +4,7 @@
 //! (`log`), the simulator (`sim`), evaluation (`eval`), replay and the CLI.
 //! Conventions (frames G, I, L, O; `T_a_b`; time in i64 ns) are those of docs/conventions.md.
 
+pub mod backend;
 pub mod config;
 pub mod demo;
 pub mod earth;

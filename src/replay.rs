@@ -3,17 +3,23 @@
 //! bit, on one LiDAR thread or many), and writes into OUT:
 //! - `frontend.tum`: the frontend's pose (T_G_I, `odom`) per IMU sample, from the first sample
 //!   whose position is known (static-period poses back-filled when the start came later);
-//! - `trajectory.tum`: the published pose, T_map_odom · T_odom_I — the frontend's until the
-//!   backend corrects it;
-//! - `keyframes.tum`: the keyframes handed to the backend;
+//! - `trajectory.tum`: the backend's trajectory, T_map_odom · T_odom_I per IMU sample with the
+//!   correction of the final graph (interpolated between its keyframes): the best estimate of
+//!   the run (the frontend's where the backend is off);
+//! - `published.tum`: what the daemon would have published, with the correction known at the
+//!   time (it moves when a target, loop or fix corrects the map);
+//! - `keyframes.tum`: the keyframes, optimised (`keyframes_frontend.tum`: as the frontend gave
+//!   them); `graph.g2o`: the pose graph; `targets.json`: each target's sightings and its
+//!   estimated vs surveyed position;
 //! - `degeneracy.jsonl`: one line per LiDAR sweep (points, planes matched, iterations, residual,
 //!   the normalised eigenvalues of the LiDAR information and its weak directions);
 //! - `timing.json`: median / p99 / count of the per-sweep time, whole and by stage, ms;
 //! - `summary.json`: counters of every rejection, where the start position came from.
 
+use crate::backend::{Backend, BackendInput};
 use crate::config::Config;
 use crate::estimator::lidar::ScanReport;
-use crate::estimator::{Estimator, Keyframe, PoseEstimate, ScanTiming};
+use crate::estimator::{Estimator, PoseEstimate, ScanTiming};
 use crate::eval::TumWriter;
 use crate::log::LogReader;
 use crate::merge::ReorderBuffer;
@@ -32,7 +38,7 @@ pub struct ReplayArgs {
     #[arg(short = 'o', long = "output")]
     pub output: PathBuf,
     /// Parts to switch off, comma-separated: earth-rate, wheels, nonholonomic, zupt, lidar,
-    /// targets, gnss.
+    /// targets, loops, gnss.
     #[arg(long, value_delimiter = ',')]
     pub disable: Vec<String>,
     /// No progress bar.
@@ -68,28 +74,53 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     );
     let mut estimator = Estimator::new(&cfg)?;
     estimator.collect_scan_reports(true);
-    let keyframes = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    // The backend runs on this thread, on each keyframe as the estimator gives it: the same
+    // inputs in the same order as live, deterministically.
+    let inputs = std::sync::Arc::new(std::sync::Mutex::new(Vec::<BackendInput>::new()));
     {
-        let keyframes = keyframes.clone();
-        estimator.set_keyframe_sink(Box::new(move |k: Keyframe| {
-            if let Ok(mut v) = keyframes.lock() {
-                v.push((k.t, k.t_odom_body));
+        let inputs = inputs.clone();
+        estimator.set_backend_sink(Box::new(move |i: BackendInput| {
+            if let Ok(mut v) = inputs.lock() {
+                v.push(i);
             }
         }));
     }
+    let mut backend = cfg
+        .backend
+        .enabled
+        .then(|| crate::runtime::backend::backend_of(&cfg))
+        .transpose()?;
+    let mut keyframes_frontend: Vec<(i64, nalgebra::Isometry3<f64>)> = Vec::new();
     let mut frontend = TumWriter::create(args.output.join("frontend.tum"))?;
-    let mut tum = TumWriter::create(args.output.join("trajectory.tum"))?;
+    let mut published = TumWriter::create(args.output.join("published.tum"))?;
     let write_error: std::cell::RefCell<Option<anyhow::Error>> = std::cell::RefCell::new(None);
-    // The backend is not there yet: T_map_odom is the identity.
-    let t_map_odom = nalgebra::Isometry3::identity();
+    let t_map_odom = std::cell::Cell::new(nalgebra::Isometry3::identity());
+    let frontend_poses = std::cell::RefCell::new(Vec::<(i64, nalgebra::Isometry3<f64>)>::new());
     let mut emit = |e: &PoseEstimate| {
+        frontend_poses.borrow_mut().push((e.t, e.pose));
         let mut slot = write_error.borrow_mut();
         if slot.is_none()
             && let Err(err) = frontend
                 .write(e.t, &e.pose)
-                .and_then(|()| tum.write(e.t, &(t_map_odom * e.pose)))
+                .and_then(|()| published.write(e.t, &(t_map_odom.get() * e.pose)))
         {
             *slot = Some(err);
+        }
+    };
+    let mut to_backend = |backend: &mut Option<Backend>| {
+        let taken = inputs
+            .lock()
+            .map(|mut v| std::mem::take(&mut *v))
+            .unwrap_or_default();
+        for i in &taken {
+            if let BackendInput::Keyframe(k) = i {
+                keyframes_frontend.push((k.t, k.t_odom_body));
+            }
+            if let Some(b) = backend.as_mut()
+                && let Some(c) = b.handle(i)
+            {
+                t_map_odom.set(c.t_map_odom);
+            }
         }
     };
     // Capacity: far more than the window holds at any sensor rate; an overflow releases early.
@@ -108,9 +139,11 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         }
         if let Some(early) = merge.push(msg.measurement) {
             estimator.handle(&early, &mut emit);
+            to_backend(&mut backend);
         }
         while let Some(m) = merge.pop_until(merge.newest().saturating_sub(REORDER_WINDOW_NS)) {
             estimator.handle(&m, &mut emit);
+            to_backend(&mut backend);
         }
         if write_error.borrow().is_some() {
             break;
@@ -118,23 +151,78 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     }
     while let Some(m) = merge.pop_any() {
         estimator.handle(&m, &mut emit);
+        to_backend(&mut backend);
     }
     bar.finish_and_clear();
     drop(emit);
+    drop(to_backend);
     if let Some(e) = write_error.into_inner() {
         return Err(e.context("cannot write the trajectory"));
     }
-    let poses = tum.count();
-    tum.finish()?;
+    let poses = published.count();
+    published.finish()?;
     frontend.finish()?;
     let reports = estimator.take_scan_reports();
     write_scan_reports(&args.output, &reports)?;
-    let keyframes = keyframes.lock().map(|v| v.clone()).unwrap_or_default();
+    // The final graph, and the trajectory under its corrections.
+    let optimised = match backend.as_mut() {
+        Some(b) => {
+            b.finish();
+            b.keyframe_poses()
+        }
+        None => Vec::new(),
+    };
+    let frontend_poses = frontend_poses.into_inner();
+    let mut tum = TumWriter::create(args.output.join("trajectory.tum"))?;
+    let corrections = crate::backend::CorrectionTrack::new(&optimised);
+    for (t, pose) in &frontend_poses {
+        tum.write(*t, &(corrections.at(*t) * pose))?;
+    }
+    tum.finish()?;
+    drop(frontend_poses);
     let mut kf = TumWriter::create(args.output.join("keyframes.tum"))?;
-    for (t, pose) in &keyframes {
+    for (t, x, _) in &optimised {
+        kf.write(*t, x)?;
+    }
+    if optimised.is_empty() {
+        for (t, pose) in &keyframes_frontend {
+            kf.write(*t, pose)?;
+        }
+    }
+    kf.finish()?;
+    let mut kf = TumWriter::create(args.output.join("keyframes_frontend.tum"))?;
+    for (t, pose) in &keyframes_frontend {
         kf.write(*t, pose)?;
     }
     kf.finish()?;
+    let backend_report = match &backend {
+        Some(b) => {
+            let path = args.output.join("graph.g2o");
+            std::fs::write(&path, b.to_g2o())
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let path = args.output.join("targets.json");
+            std::fs::write(
+                &path,
+                serde_json::to_string_pretty(&b.target_reports())? + "\n",
+            )
+            .with_context(|| format!("cannot write {}", path.display()))?;
+            let mut ms: Vec<f64> = b.update_seconds().iter().map(|s| s * 1e3).collect();
+            ms.sort_by(f64::total_cmp);
+            let pick = |q: f64| {
+                if ms.is_empty() {
+                    0.0
+                } else {
+                    ms[((ms.len() - 1) as f64 * q).round() as usize]
+                }
+            };
+            serde_json::json!({
+                "counters": b.counters(),
+                "update_ms": {"median": pick(0.5), "p99": pick(0.99), "max": pick(1.0), "count": ms.len()},
+                "graph": {"nodes": b.graph().len(), "factors": b.graph().factors().len(), "error": b.graph().error()},
+            })
+        }
+        None => serde_json::Value::Null,
+    };
     let counters = estimator.counters();
     let stats = messages.stats();
     let report = serde_json::json!({
@@ -146,6 +234,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "topics": stats.topics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"decoded": v.decoded, "failed": v.failed, "skipped": v.skipped}))).collect::<serde_json::Map<_, _>>(),
         "disabled": args.disable,
         "memory": memory.report(),
+        "backend": backend_report,
     });
     let path = args.output.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")

@@ -399,11 +399,8 @@ fn systemd_unit_verifies_clean() {
 /// The estimator thread hands its keyframes to the backend's queue: the short corridor with
 /// its LiDAR (cut down like `SIM`) replayed through the runtime, the queue drained as the
 /// backend thread will.
-#[test]
-fn keyframes_reach_the_backend_queue() {
-    use minenav::runtime::{Input, Wiring, run_with};
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
+/// short-corridor with its LiDAR, cut down to a 3 s static start and 30 m.
+static LIDAR_SIM: LazyLock<tempfile::TempDir> = LazyLock::new(|| {
     let dir = tempfile::tempdir().expect("tempdir");
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scenario = dir.path().join("scenario.toml");
@@ -421,11 +418,71 @@ fn keyframes_reach_the_backend_queue() {
         .status()
         .expect("sim runs");
     assert!(ok.success());
-    let mut cfg = minenav::config::Config::load(&dir.path().join("config.toml")).unwrap();
+    dir
+});
+
+/// A backend that takes one input and then stalls: the estimator never waits for it — every
+/// IMU sample still gives a pose, the inputs it cannot take are refused and counted.
+#[test]
+fn a_stalled_backend_never_stalls_the_frontend() {
+    use minenav::runtime::{Input, Wiring, run_with};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let dir = LIDAR_SIM.path();
+    let mut cfg = minenav::config::Config::load(&dir.join("config.toml")).unwrap();
+    cfg.daemon.service_prefix = prefix("stalled");
+    cfg.backend.enabled = false;
+    let imu_samples = minenav::log::LogReader::open(&dir.join("sensors.mcap"))
+        .unwrap()
+        .messages()
+        .unwrap()
+        .filter(|m| {
+            matches!(
+                m.as_ref().map(|m| &m.measurement),
+                Ok(minenav::sensors::Measurement::Imu(_))
+            )
+        })
+        .count() as u64;
+    let input = Input::Replay {
+        log: dir.join("sensors.mcap"),
+        speed: 8.0,
+    };
+    let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
+    let report = std::thread::scope(|s| {
+        s.spawn(|| {
+            // Takes the first input, then sleeps through the run.
+            while wiring.keyframes.take().is_none() {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            while !wiring.progress.finished.load(Ordering::Acquire) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        });
+        run_with(&cfg, &input, &wiring).expect("the run")
+    });
+    eprintln!("{imu_samples} IMU samples; {report:?}");
+    assert!(report.keyframes_refused > 0, "the queue filled: {report:?}");
+    assert_eq!(report.keyframes, 64 + 1, "the ring's 64 and the one taken");
+    assert!(
+        report.poses + 2 >= imu_samples,
+        "{} poses of {imu_samples}",
+        report.poses
+    );
+}
+
+#[test]
+fn keyframes_reach_the_backend_queue() {
+    use minenav::runtime::{Input, Wiring, run_with};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let dir = LIDAR_SIM.path();
+    let mut cfg = minenav::config::Config::load(&dir.join("config.toml")).unwrap();
     assert!(!cfg.lidars.is_empty(), "the scenario has a LiDAR");
     cfg.daemon.service_prefix = prefix("keyframes");
+    // This test is the backend: the daemon's own backend thread stays off.
+    cfg.backend.enabled = false;
     let input = Input::Replay {
-        log: dir.path().join("sensors.mcap"),
+        log: dir.join("sensors.mcap"),
         speed: 4.0,
     };
     let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
@@ -434,8 +491,10 @@ fn keyframes_reach_the_backend_queue() {
             let mut got = Vec::new();
             loop {
                 let finished = wiring.progress.finished.load(Ordering::Acquire);
-                while let Some(k) = wiring.keyframes.take() {
-                    got.push(k);
+                while let Some(i) = wiring.keyframes.take() {
+                    if let minenav::backend::BackendInput::Keyframe(k) = i {
+                        got.push(k);
+                    }
                 }
                 if finished {
                     return got;
@@ -455,7 +514,8 @@ fn keyframes_reach_the_backend_queue() {
     );
     // ≈ one per metre of the 30 m, or per 10° of turn.
     assert!(n >= 15, "{n} keyframes; {report:?}");
-    assert_eq!(report.keyframes, n as u64);
+    // Keyframes, and the tags heard and GNSS fixes while navigating.
+    assert!(report.keyframes >= n as u64);
     assert_eq!(report.keyframes_refused, 0);
     let lo = &cfg.lidar_odometry;
     for w in keyframes.windows(2) {

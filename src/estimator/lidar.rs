@@ -19,8 +19,10 @@ use crate::lidar::{
     RegistrationStats, SweepPoint, VoxelMap,
 };
 use crate::sensors::{LidarScan, TimeNs};
+use crate::targets::start::{Sighting, SightingAccumulator};
+use crate::targets::{DetectorConfig, DetectorRejections, detect};
 use anyhow::Result;
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -42,6 +44,10 @@ pub struct LidarCounters {
     pub map_reseeds: u64,
     pub keyframes: u64,
     pub points: PointRejections,
+    /// Spheres found in the scans while driving (for the backend), and the bright clusters
+    /// that were not taken as spheres, by reason.
+    pub target_detections: u64,
+    pub target_rejections: DetectorRejections,
 }
 
 /// One sweep's report (replay's degeneracy.jsonl).
@@ -104,10 +110,15 @@ pub struct Keyframe {
     pub covariance: Matrix6<f64>,
     /// The sweep's points after deskewing and downsampling, in I at `t`, m.
     pub points: Vec<[f32; 3]>,
+    /// Spheres detected since the previous keyframe (bright clusters fitting the targets'
+    /// radius), fused per sphere, in I at `t`: the backend identifies them with the tags heard.
+    pub spheres: Vec<Sighting>,
 }
 
 struct OpenSweep {
     points: Vec<SweepPoint>,
+    /// Spheres detected in the sweep's scans: centre in I at its own time, covariance in I.
+    spheres: Vec<(SweepPoint, Matrix3<f64>)>,
     /// Bit per configured LiDAR that has given its scan.
     lidars: u64,
     start: TimeNs,
@@ -121,6 +132,7 @@ impl OpenSweep {
     fn new() -> Self {
         Self {
             points: Vec::new(),
+            spheres: Vec::new(),
             lidars: 0,
             start: 0,
             end: i64::MIN,
@@ -131,6 +143,7 @@ impl OpenSweep {
     }
     fn clear(&mut self) {
         self.points.clear();
+        self.spheres.clear();
         self.lidars = 0;
         self.end = i64::MIN;
         self.points_in = 0;
@@ -158,7 +171,13 @@ pub struct LidarOdometry {
     last_registered: Option<TimeNs>,
     degenerate: bool,
     last_keyframe: Option<Isometry3<f64>>,
-    keyframe_sink: Option<Box<dyn FnMut(Keyframe) + Send>>,
+    /// Build keyframes (someone takes them); the newest one waits in `outbox`.
+    keyframes_wanted: bool,
+    outbox: Option<Keyframe>,
+    /// Detect targets while driving: the detector and the sphere radius.
+    detector: Option<(DetectorConfig, f64)>,
+    /// Spheres seen since the last keyframe, fused, in the frontend's frame (G).
+    pending_spheres: SightingAccumulator,
     collect: bool,
     reports: Vec<ScanReport>,
     counters: LidarCounters,
@@ -203,7 +222,10 @@ impl LidarOdometry {
             last_registered: None,
             degenerate: false,
             last_keyframe: None,
-            keyframe_sink: None,
+            keyframes_wanted: false,
+            outbox: None,
+            detector: None,
+            pending_spheres: SightingAccumulator::new(0.3),
             collect: false,
             reports: Vec::new(),
             counters: LidarCounters::default(),
@@ -216,8 +238,21 @@ impl LidarOdometry {
         &self.counters
     }
 
-    pub fn set_keyframe_sink(&mut self, sink: Box<dyn FnMut(Keyframe) + Send>) {
-        self.keyframe_sink = Some(sink);
+    /// Builds a keyframe every `keyframe_distance_m` / `keyframe_angle_deg` from now on, for
+    /// [`LidarOdometry::take_keyframe`].
+    pub fn want_keyframes(&mut self, on: bool) {
+        self.keyframes_wanted = on;
+    }
+
+    /// The keyframe the last sweep made, if it made one.
+    pub fn take_keyframe(&mut self) -> Option<Keyframe> {
+        self.outbox.take()
+    }
+
+    /// Detects spheres of `radius` in every scan while driving (they go with the keyframes).
+    pub fn detect_targets(&mut self, cfg: DetectorConfig, radius: f64) {
+        self.pending_spheres = SightingAccumulator::new(2.0 * radius);
+        self.detector = Some((cfg, radius));
     }
 
     pub fn collect_reports(&mut self, on: bool) {
@@ -294,6 +329,26 @@ impl LidarOdometry {
             &mut self.open.points,
             &mut self.counters.points,
         );
+        if let Some((det, radius)) = &self.detector {
+            let found = detect(
+                &scan.points,
+                *radius,
+                det,
+                &mut self.counters.target_rejections,
+            );
+            let r = t_i_l.rotation.to_rotation_matrix().into_inner();
+            for d in &found {
+                let p = t_i_l * nalgebra::Point3::from(d.centre);
+                self.open.spheres.push((
+                    SweepPoint {
+                        p: p.coords,
+                        t: scan.t + d.t_offset_ns,
+                    },
+                    r * d.covariance * r.transpose(),
+                ));
+            }
+            self.counters.target_detections += found.len() as u64;
+        }
         self.open.preprocess_s += started.elapsed().as_secs_f64();
         self.open.cpu_s += thread_cpu_s() - cpu;
         let Some(end) = end else {
@@ -414,6 +469,7 @@ impl LidarOdometry {
         }
         self.map.evict_far(&t);
         timing.map = clock.elapsed().as_secs_f64();
+        self.fuse_spheres(f, t_end);
         timing.thread_cpu = self.ready.cpu_s + thread_cpu_s() - cpu;
         self.last_good = Some(t_end);
         let degenerate = stats
@@ -442,6 +498,22 @@ impl LidarOdometry {
         self.ready.clear();
     }
 
+    /// The ready sweep's spheres, deskewed to its end like its points, into the frontend's
+    /// frame with the updated pose.
+    fn fuse_spheres(&mut self, f: &Eskf, t_end: TimeNs) {
+        if self.ready.spheres.is_empty() {
+            return;
+        }
+        let mut centres: Vec<SweepPoint> = self.ready.spheres.iter().map(|(p, _)| *p).collect();
+        let mut ignored = PointRejections::default();
+        self.history.deskew(t_end, &mut centres, &mut ignored);
+        let (r, p) = (&f.x.nav.r, &f.x.nav.p);
+        for (c, (_, cov)) in centres.iter().zip(&self.ready.spheres) {
+            self.pending_spheres
+                .add(&(r * c.p + p), &(r * cov * r.transpose()));
+        }
+    }
+
     fn keyframe(&mut self, f: &Eskf, t: TimeNs, points: &[SweepPoint]) {
         let pose = Isometry3::from_parts(
             Translation3::from(f.x.nav.p),
@@ -457,8 +529,19 @@ impl LidarOdometry {
         }
         self.last_keyframe = Some(pose);
         self.counters.keyframes += 1;
-        if let Some(sink) = &mut self.keyframe_sink {
-            sink(Keyframe {
+        if self.keyframes_wanted {
+            let (r, p) = (&f.x.nav.r, &f.x.nav.p);
+            let spheres = self
+                .pending_spheres
+                .sightings()
+                .into_iter()
+                .map(|s| Sighting {
+                    centre: r.transpose() * (s.centre - p),
+                    covariance: r.transpose() * s.covariance * r,
+                    scans: s.scans,
+                })
+                .collect();
+            self.outbox = Some(Keyframe {
                 t,
                 t_odom_body: pose,
                 covariance: f.pose_covariance(),
@@ -466,7 +549,9 @@ impl LidarOdometry {
                     .iter()
                     .map(|q| [q.p.x as f32, q.p.y as f32, q.p.z as f32])
                     .collect(),
+                spheres,
             });
         }
+        self.pending_spheres.clear();
     }
 }

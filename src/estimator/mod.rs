@@ -21,6 +21,7 @@ mod alignment;
 pub mod lidar;
 mod wheel;
 
+use crate::backend::{BackendInput, GnssObservation};
 use crate::config::Config;
 use crate::earth::{EnuFrame, Geodetic};
 use crate::filter::wheel::{TickRejection, WheelOdometer, WheelSpeed};
@@ -189,6 +190,8 @@ pub struct Estimator {
     target_radius: f64,
     /// Give provisional poses while aligning (see [`Estimator::set_provisional_poses`]).
     provisional_poses: bool,
+    /// Keyframes, tags heard and GNSS fixes while navigating, for the backend.
+    backend_sink: Option<Box<dyn FnMut(BackendInput) + Send>>,
     logged: Logged,
 }
 
@@ -221,6 +224,7 @@ impl Estimator {
                 cfg.targets.iter().map(|t| t.radius_m).sum::<f64>() / cfg.targets.len() as f64
             },
             provisional_poses: false,
+            backend_sink: None,
             logged: Logged::default(),
             cfg: cfg.clone(),
         })
@@ -266,10 +270,23 @@ impl Estimator {
         }
     }
 
-    /// Keyframes (for the backend) go to `sink` from now on.
-    pub fn set_keyframe_sink(&mut self, sink: Box<dyn FnMut(Keyframe) + Send>) {
+    /// From now on the backend's inputs go to `sink`: the keyframes (with the spheres seen in
+    /// them, when targets are on), and while navigating the tags heard and the GNSS fixes. The
+    /// sink runs on the estimator's thread and must not block.
+    pub fn set_backend_sink(&mut self, sink: Box<dyn FnMut(BackendInput) + Send>) {
+        let targets = self.cfg.enable.targets && self.cfg.backend.enabled;
         if let Some(l) = &mut self.lidar {
-            l.set_keyframe_sink(sink);
+            l.want_keyframes(true);
+            if targets {
+                l.detect_targets(self.cfg.target_detection.clone(), self.target_radius);
+            }
+        }
+        self.backend_sink = Some(sink);
+    }
+
+    fn to_backend(&mut self, input: BackendInput) {
+        if let Some(sink) = &mut self.backend_sink {
+            sink(input);
         }
     }
 
@@ -495,6 +512,9 @@ impl Estimator {
             self.cfg.filter.max_iteration,
             &mut self.logged,
         );
+        if let Some(k) = l.take_keyframe() {
+            self.to_backend(BackendInput::Keyframe(k));
+        }
     }
 
     /// Propagates across a gap by holding `prev` at the nominal rate up to just before `next`.
@@ -581,6 +601,22 @@ impl Estimator {
             self.counters.beacon_invalid += 1;
             self.logged
                 .once(LOG_BEACON, "UWB beacon with an invalid position dropped");
+            return;
+        }
+        if matches!(self.phase, Phase::Navigating(_))
+            && self.cfg.enable.targets
+            && self.backend_sink.is_some()
+        {
+            let position_g = self.frame.to_enu(&Geodetic::from_degrees(
+                b.latitude_deg,
+                b.longitude_deg,
+                b.height_m,
+            ));
+            self.to_backend(BackendInput::Beacon {
+                t: b.t,
+                id: b.id,
+                position_g,
+            });
             return;
         }
         if !self.targets_wanted() || !matches!(self.phase, Phase::Aligning(_)) {
@@ -671,8 +707,8 @@ impl Estimator {
             return;
         }
         let Phase::Aligning(a) = &mut self.phase else {
-            // Position aiding from GNSS belongs to the backend (GNSS factors).
-            self.counters.gnss_fixes_ignored += 1;
+            // Position aiding from GNSS is the backend's (GNSS factors).
+            self.gnss_to_backend(g);
             return;
         };
         let p_ant = self.frame.to_enu(&Geodetic::from_degrees(
@@ -686,6 +722,57 @@ impl Estimator {
         a.add_gnss(p_ant - r * lever);
         self.counters.gnss_fixes_used += 1;
     }
+}
+
+impl Estimator {
+    /// A fix while navigating: where the antenna was in the frontend's frame at the fix (the
+    /// filter stands at the IMU sample just after it: moved back by its velocity), for the
+    /// backend's GNSS factor.
+    fn gnss_to_backend(&mut self, g: &GnssFix) {
+        let Phase::Navigating(n) = &self.phase else {
+            return;
+        };
+        if self.backend_sink.is_none() {
+            self.counters.gnss_fixes_ignored += 1;
+            return;
+        }
+        let x = &n.filter.x.nav;
+        let lever = Vector3::from_column_slice(&self.cfg.gnss.lever_arm_m);
+        let dt = (n.at.t - g.t) as f64 * 1e-9;
+        let antenna_odom = x.p + x.r * lever - x.v * dt;
+        let position_g = self.frame.to_enu(&Geodetic::from_degrees(
+            g.latitude_deg,
+            g.longitude_deg,
+            g.altitude_m,
+        ));
+        let covariance_g = gnss_covariance(g);
+        self.counters.gnss_fixes_used += 1;
+        self.to_backend(BackendInput::Gnss(GnssObservation {
+            t: g.t,
+            antenna_odom,
+            position_g,
+            covariance_g,
+        }));
+    }
+}
+
+/// A fix's covariance in ENU: the receiver's where it gives one (NavSatFix's
+/// `position_covariance`, from the DOP), else by fix kind: RTK 5 cm, SBAS 1 m, autonomous 3 m
+/// horizontal 1σ (typical receiver specifications), vertical twice that.
+fn gnss_covariance(g: &GnssFix) -> Matrix3<f64> {
+    let given = Matrix3::from_row_slice(&g.position_covariance);
+    if g.position_covariance_type > 0
+        && given.iter().all(|v| v.is_finite())
+        && given.cholesky().is_some()
+    {
+        return (given + given.transpose()) * 0.5;
+    }
+    let h = match g.status {
+        s if s >= 2 => 0.05,
+        1 => 1.0,
+        _ => 3.0,
+    };
+    Matrix3::from_diagonal(&Vector3::new(h * h, h * h, 4.0 * h * h))
 }
 
 /// The pose estimate of a filter at its sample `s`.

@@ -156,9 +156,9 @@ impl EstimatorLoop {
         // Consumers see the vehicle while it aligns (the start pose, flagged aligning); the
         // back-filled static poses that follow the alignment are past and not published.
         estimator.set_provisional_poses(true);
-        // The sink runs on this thread: it only moves the keyframe into the bounded queue
+        // The sink runs on this thread: it only moves the input into the bounded queue
         // (a full one refuses and counts, it never waits for the backend).
-        estimator.set_keyframe_sink(wiring.keyframes.sink());
+        estimator.set_backend_sink(wiring.keyframes.sink());
         Self {
             estimator,
             frame,
@@ -256,15 +256,17 @@ impl EstimatorLoop {
         self.last_imu_t = self.last_imu_t.max(s.t);
         let Some(e) = estimate else { return };
         let bits = self.sensor_bits(now);
-        let p = PublishedPose::from_estimator(
+        let correction = self.cell.correction();
+        let mut p = PublishedPose::from_estimator(
             &e,
             &self.estimator,
             &self.frame,
             &s.gyro,
-            &self.cell.get(),
+            &correction.t_map_odom,
             self.seq,
             bits,
         );
+        p.apply_backend(&correction);
         self.seq += 1;
         self.last_status = p.status;
         sink.pose(&PosePayload::from_pose(&p));

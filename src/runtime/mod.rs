@@ -53,9 +53,12 @@ pub struct RunReport {
     pub aligned: bool,
     pub counters: crate::estimator::Counters,
     pub publish_failures: u64,
-    /// Keyframes queued for the backend, and refused by its full queue.
+    /// Backend inputs (keyframes, tags, fixes) queued for the backend, and refused by its full
+    /// queue.
     pub keyframes: u64,
     pub keyframes_refused: u64,
+    /// The backend's counters, when it ran.
+    pub backend: Option<crate::backend::BackendCounters>,
 }
 
 /// Handles shared between the runtime's threads.
@@ -163,6 +166,24 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         }
     }
     let estimator = Estimator::new(cfg)?;
+    // The backend thread: keyframes in, corrections out, never in the estimator's way.
+    let backend_thread = if cfg.backend.enabled {
+        let b = backend::backend_of(cfg)?;
+        let (q, cell, stop) = (
+            Arc::clone(&wiring.keyframes),
+            Arc::clone(&wiring.cell),
+            Arc::clone(&wiring.stop),
+        );
+        let status = Arc::new(backend::BackendStatus::default());
+        Some(
+            std::thread::Builder::new()
+                .name("backend".into())
+                .spawn(move || backend::run_backend(b, q, cell, status, stop))
+                .context("spawning the backend thread")?,
+        )
+    } else {
+        None
+    };
     let frame = crate::earth::EnuFrame::new(cfg.origin_geodetic());
     let prefix = cfg.daemon.service_prefix.clone();
     let looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
@@ -223,6 +244,15 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let (estimator, publish_failures) = estimator_thread
         .join()
         .map_err(|_| anyhow!("the estimator thread panicked"))??;
+    let backend = match backend_thread {
+        Some(t) => Some(
+            t.join()
+                .map_err(|_| anyhow!("the backend thread panicked"))?
+                .counters()
+                .clone(),
+        ),
+        None => None,
+    };
     Ok(RunReport {
         poses: wiring.progress.poses.load(Ordering::Relaxed),
         aligned: estimator.is_aligned(),
@@ -230,5 +260,6 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         publish_failures,
         keyframes: wiring.keyframes.accepted.load(Ordering::Relaxed),
         keyframes_refused: wiring.keyframes.refused.load(Ordering::Relaxed),
+        backend,
     })
 }

@@ -2,6 +2,7 @@
 //! function ([`PublishedPose::from_estimator`]), so new estimator outputs (covariance, LiDAR
 //! degeneracy, target lock) are glued in one place.
 
+use crate::backend::Correction;
 use crate::earth::EnuFrame;
 use crate::estimator::{Estimator, PoseEstimate};
 use crate::filter::idx;
@@ -18,8 +19,9 @@ pub mod status {
     pub const DEGRADED: u32 = 1 << 2;
     /// The last LiDAR sweep had a weak direction (along a featureless roadway: its axis).
     pub const LIDAR_DEGENERATE: u32 = 1 << 3;
-    /// A spherical target is identified and constrains the position (backend, later).
-    pub const TARGET_LOCKED: u32 = 1 << 4;
+    /// The backend has corrected the map (a target, GNSS fix or loop closure): the pose is in
+    /// the surveyed frame, its covariance the backend's.
+    pub const MAP_CORRECTED: u32 = 1 << 4;
     /// Sensor delivered data recently (within its staleness limit).
     pub const IMU_OK: u32 = 1 << 8;
     pub const WHEEL_OK: u32 = 1 << 9;
@@ -123,5 +125,24 @@ impl PublishedPose {
             covariance,
             status,
         }
+    }
+
+    /// Once the backend has corrected the map: the covariance is the corrected keyframe's
+    /// (the backend's marginal) carried from the keyframe to this pose, plus the filter's own
+    /// (its uncertainty relative to its local map: what the frontend adds since the keyframe);
+    /// and `MAP_CORRECTED`.
+    pub fn apply_backend(&mut self, c: &Correction) {
+        if !c.corrected || self.status & status::NAVIGATING == 0 {
+            return;
+        }
+        let from = c.t_map_odom * c.keyframe_odom;
+        let carried =
+            crate::backend::tangent::carry_frontend(&from, &self.t_map_body, &c.covariance);
+        for r in 0..6 {
+            for col in 0..6 {
+                self.covariance[r * 6 + col] += carried[(r, col)];
+            }
+        }
+        self.status |= status::MAP_CORRECTED;
     }
 }

@@ -69,6 +69,8 @@ pub struct Detection {
     pub points: usize,
     /// RMS radial residual, m.
     pub rms: f64,
+    /// Mean time offset of the cluster's points in their scan, ns (when the sphere was seen).
+    pub t_offset_ns: i64,
 }
 
 /// Why bright clusters were not taken as targets (counted by the caller).
@@ -92,12 +94,17 @@ pub fn detect(
     cfg: &DetectorConfig,
     rejections: &mut DetectorRejections,
 ) -> Vec<Detection> {
-    let bright: Vec<Vector3<f64>> = points
+    let (bright, offsets): (Vec<Vector3<f64>>, Vec<i64>) = points
         .iter()
         .filter(|p| p.intensity >= cfg.min_intensity)
-        .map(|p| Vector3::new(p.x as f64, p.y as f64, p.z as f64))
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
+        .map(|p| {
+            (
+                Vector3::new(p.x as f64, p.y as f64, p.z as f64),
+                p.t_offset_ns as i64,
+            )
+        })
+        .filter(|(p, _)| p.iter().all(|v| v.is_finite()))
+        .unzip();
     let mut out = Vec::new();
     for members in cluster::euclidean_clusters(&bright, cfg.cluster_distance_m) {
         if members.len() < cfg.min_points {
@@ -146,11 +153,14 @@ pub fn detect(
             rejections.not_spherical += 1;
             continue;
         }
+        let t_offset_ns =
+            members.iter().map(|&i| offsets[i] as i128).sum::<i128>() / members.len() as i128;
         out.push(Detection {
             centre: fit.centre,
             covariance: fit.covariance,
             points: fit.inliers,
             rms: fit.rms,
+            t_offset_ns: t_offset_ns as i64,
         });
     }
     out

@@ -74,6 +74,11 @@ impl SightingAccumulator {
             .collect()
     }
 
+    /// Forgets every sighting (the merge distance stays).
+    pub fn clear(&mut self) {
+        self.objects.clear();
+    }
+
     pub fn is_empty(&self) -> bool {
         self.objects.is_empty()
     }
