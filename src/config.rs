@@ -916,6 +916,9 @@ impl Config {
             ),
             ("sighting_sigma_floor_m", b.sighting_sigma_floor_m),
             ("loop_min_separation_s", b.loop_min_separation_s),
+            ("geometric_loop_radius_m", b.geometric_loop_radius_m),
+            ("geometric_loop_every_m", b.geometric_loop_every_m),
+            ("geometric_loop_min_weakest", b.geometric_loop_min_weakest),
             ("gnss_min_interval_s", b.gnss_min_interval_s),
         ] {
             check(

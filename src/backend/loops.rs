@@ -103,10 +103,14 @@ pub fn register(
         };
         let step = -chol.solve(&b);
         t *= se3::exp(&step);
-        if step.fixed_rows::<3>(0).norm() < 1e-4 && step.fixed_rows::<3>(3).norm() < 1e-5 {
+        let (dt, dr) = (step.fixed_rows::<3>(0).norm(), step.fixed_rows::<3>(3).norm());
+        if dt < 1e-4 && dr < 1e-5 {
             converged = true;
             break;
         }
+        // Nearest-neighbour re-association can leave the last steps hopping between two
+        // neighbours: a step under a millimetre at the last iteration is converged too.
+        converged = dt < 1e-3 && dr < 1e-4;
     }
     if !converged {
         return Err(LoopRefusal::DidNotConverge);

@@ -139,6 +139,15 @@ pub struct BackendConfig {
     pub loop_effective_rows: f64,
     /// Huber threshold of loop factors, Mahalanobis units.
     pub loop_huber: f64,
+    /// Geometric loop candidates (no target): an earlier keyframe within this distance of the
+    /// current estimate, at least `loop_min_separation_s` older; 0 turns them off, m.
+    pub geometric_loop_radius_m: f64,
+    /// At most one geometric attempt per this much travel, m.
+    pub geometric_loop_every_m: f64,
+    /// A geometric loop is accepted only when the registration pins every direction: the
+    /// smallest eigenvalue of its normalised information at least this (a roadway's axis is
+    /// near 0; a room's ≳ 0.05: `backend::loops` tests).
+    pub geometric_loop_min_weakest: f64,
     /// At most one GNSS factor per this interval, s.
     pub gnss_min_interval_s: f64,
     /// 1σ floor of a GNSS factor, m.
@@ -171,6 +180,9 @@ impl Default for BackendConfig {
             loop_max_correction_deg: 2.0,
             loop_effective_rows: 100.0,
             loop_huber: 3.0,
+            geometric_loop_radius_m: 3.0,
+            geometric_loop_every_m: 10.0,
+            geometric_loop_min_weakest: 0.03,
             gnss_min_interval_s: 1.0,
             gnss_sigma_floor_m: 0.02,
         }
@@ -188,6 +200,10 @@ pub struct BackendCounters {
     pub gnss_fixes_skipped: u64,
     pub loop_factors: u64,
     pub loop_candidates: u64,
+    /// Loops found by the geometric search (no target), and those refused as ambiguous (the
+    /// registration leaves a direction free: a roadway looks the same every metre).
+    pub geometric_loops: u64,
+    pub geometric_loops_ambiguous: u64,
     pub loops_refused: BTreeMap<String, u64>,
     pub spheres_seen: u64,
     pub spheres_identified: u64,
@@ -283,6 +299,9 @@ pub struct Backend {
     belief: Matrix6<f64>,
     t_map_odom: Isometry3<f64>,
     corrected: bool,
+    /// Distance the frontend has travelled, and where the last geometric attempt was, m.
+    travelled_m: f64,
+    last_geometric_m: f64,
     counters: BackendCounters,
     update_seconds: Vec<f64>,
 }
@@ -336,6 +355,8 @@ impl Backend {
             belief: Matrix6::zeros(),
             t_map_odom: Isometry3::identity(),
             corrected: false,
+            travelled_m: 0.0,
+            last_geometric_m: f64::NEG_INFINITY,
             counters: BackendCounters::default(),
             update_seconds: Vec::new(),
         }
@@ -578,6 +599,9 @@ impl Backend {
             .keyframes
             .last()
             .map(|p| (p.node, p.t_odom, p.covariance));
+        if let Some((_, pt, _)) = prev {
+            self.travelled_m += (pt.inverse() * k.t_odom_body).translation.vector.norm();
+        }
         let added = match prev {
             None => {
                 // The start: the frontend's absolute covariance, the only absolute prior.
@@ -634,6 +658,7 @@ impl Backend {
             }
         }
         self.add_gnss_factors(kf);
+        self.geometric_loop(kf);
         let update = self.graph.update(&self.solver);
         if matches!(update, Update::Solved(_)) {
             self.counters.solves += 1;
@@ -863,6 +888,12 @@ impl Backend {
     /// Registers keyframe `new` against the submap around keyframe `old` (both saw target
     /// `id`); an accepted registration becomes a loop factor.
     fn try_loop(&mut self, id: u32, old: usize, new: usize) {
+        self.try_loop_with(Some(id), old, new, 0.0);
+    }
+
+    /// As [`Self::try_loop`], confirmed by target `id` or (without one) only when the
+    /// registration's weakest direction is at least `min_weakest`.
+    fn try_loop_with(&mut self, id: Option<u32>, old: usize, new: usize, min_weakest: f64) {
         let (t_old, t_new) = (self.keyframes[old].t, self.keyframes[new].t);
         if ((t_new - t_old) as f64 * 1e-9) < self.cfg.loop_min_separation_s {
             return;
@@ -900,6 +931,10 @@ impl Backend {
             .map(|q| Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64))
             .collect();
         match loops::register(&scan, &submap, &guess, &self.loop_params) {
+            Ok(res) if res.weakest < min_weakest => {
+                self.counters.geometric_loops_ambiguous += 1;
+                self.refuse_loop("ambiguous");
+            }
             Ok(res) => {
                 let f = Factor::between(
                     self.keyframes[old].node,
@@ -912,11 +947,11 @@ impl Backend {
                     Ok(_) => {
                         self.counters.loop_factors += 1;
                         self.corrected = true;
-                        if let Some(st) = self.targets.get_mut(&id) {
+                        if let Some(st) = id.and_then(|id| self.targets.get_mut(&id)) {
                             st.loops += 1;
                         }
                         tracing::debug!(
-                            id,
+                            ?id,
                             rms = res.rms_m,
                             inliers = res.inliers,
                             weakest = res.weakest,
@@ -927,6 +962,40 @@ impl Backend {
                 }
             }
             Err(why) => self.refuse_loop(refusal_name(why)),
+        }
+    }
+
+    /// A geometric loop candidate for keyframe `kf`: the nearest earlier keyframe (current
+    /// estimates) within the radius and the time separation; accepted only when unambiguous.
+    fn geometric_loop(&mut self, kf: usize) {
+        let r = self.cfg.geometric_loop_radius_m;
+        if !self.use_loops
+            || r <= 0.0
+            || self.travelled_m - self.last_geometric_m < self.cfg.geometric_loop_every_m
+        {
+            return;
+        }
+        let Some(x) = self.graph.pose(self.keyframes[kf].node) else {
+            return;
+        };
+        let sep = (self.cfg.loop_min_separation_s * 1e9) as TimeNs;
+        let t = self.keyframes[kf].t;
+        let nearest = self.keyframes[..kf]
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| t - o.t >= sep)
+            .filter_map(|(j, o)| {
+                let d = (self.graph.pose(o.node)?.translation.vector - x.translation.vector)
+                    .norm();
+                (d <= r).then_some((j, d))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((old, _)) = nearest else { return };
+        self.last_geometric_m = self.travelled_m;
+        let before = self.counters.loop_factors;
+        self.try_loop_with(None, old, kf, self.cfg.geometric_loop_min_weakest);
+        if self.counters.loop_factors > before {
+            self.counters.geometric_loops += 1;
         }
     }
 
