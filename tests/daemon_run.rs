@@ -447,7 +447,9 @@ fn a_stalled_backend_never_stalls_the_frontend() {
         log: dir.join("sensors.mcap"),
         speed: 8.0,
     };
-    let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
+    let mut wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
+    // A short ring, so that this short drive fills it.
+    wiring.keyframes = minenav::runtime::backend::KeyframeQueue::new(4);
     let report = std::thread::scope(|s| {
         s.spawn(|| {
             // Takes the first input, then sleeps through the run.
@@ -462,7 +464,7 @@ fn a_stalled_backend_never_stalls_the_frontend() {
     });
     eprintln!("{imu_samples} IMU samples; {report:?}");
     assert!(report.keyframes_refused > 0, "the queue filled: {report:?}");
-    assert_eq!(report.keyframes, 64 + 1, "the ring's 64 and the one taken");
+    assert_eq!(report.keyframes, 4 + 1, "the ring's 4 and the one taken");
     assert!(
         report.poses + 2 >= imu_samples,
         "{} poses of {imu_samples}",
