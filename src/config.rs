@@ -933,6 +933,11 @@ impl Config {
             "must be in [0, 1]".into(),
         );
         check(
+            (50..=1_000_000).contains(&b.loop_max_points),
+            vec![Key("backend"), Key("loop_max_points")],
+            "must be in 50…1000000".into(),
+        );
+        check(
             (1..=1000).contains(&b.loop_max_iterations),
             vec![Key("backend"), Key("loop_max_iterations")],
             "must be in 1…1000".into(),

@@ -211,9 +211,19 @@ fn accumulate(
     acc
 }
 
-/// Points of a keyframe downsampled to one per voxel of `voxel_m` (the first in each), for the
-/// backend to keep: loop registration needs the place's shape, not every return.
-pub fn downsample(points: &[[f32; 3]], voxel_m: f64) -> Vec<[f32; 3]> {
+/// Points of a keyframe downsampled to one per voxel of `voxel_m` (the first in each), then to
+/// at most `max_points` (every k-th), for the backend to keep: loop registration needs the
+/// place's shape, not every return, and the backend keeps every keyframe's.
+pub fn downsample(points: &[[f32; 3]], voxel_m: f64, max_points: usize) -> Vec<[f32; 3]> {
+    let kept = voxel_downsample(points, voxel_m);
+    if kept.len() <= max_points.max(1) {
+        return kept;
+    }
+    let step = kept.len().div_ceil(max_points.max(1));
+    kept.into_iter().step_by(step).collect()
+}
+
+fn voxel_downsample(points: &[[f32; 3]], voxel_m: f64) -> Vec<[f32; 3]> {
     let inv = 1.0 / voxel_m;
     let mut seen = rustc_hash::FxHashSet::default();
     points
@@ -370,6 +380,7 @@ mod tests {
             [0.6, 0.1, 0.1],
             [f32::NAN, 0.0, 0.0],
         ];
-        assert_eq!(downsample(&pts, 0.5).len(), 2);
+        assert_eq!(downsample(&pts, 0.5, 100).len(), 2);
+        assert_eq!(downsample(&pts, 0.5, 1).len(), 1);
     }
 }

@@ -127,6 +127,8 @@ pub struct BackendConfig {
     pub loop_submap_keyframes: usize,
     /// Voxel of the points the backend keeps per keyframe and of the submap's planes, m.
     pub loop_voxel_m: f64,
+    /// Points kept per keyframe at most (after the voxel), for loop registration.
+    pub loop_max_points: usize,
     pub loop_max_iterations: usize,
     /// 1σ of a point-to-plane residual in a loop registration, m.
     pub loop_point_sigma_m: f64,
@@ -172,6 +174,7 @@ impl Default for BackendConfig {
             loop_min_separation_s: 30.0,
             loop_submap_keyframes: 5,
             loop_voxel_m: 0.3,
+            loop_max_points: 2000,
             loop_max_iterations: 30,
             loop_point_sigma_m: 0.03,
             loop_min_inlier_fraction: 0.5,
@@ -635,7 +638,7 @@ impl Backend {
             t_odom: k.t_odom_body,
             covariance: k.covariance,
             points: if self.use_loops {
-                loops::downsample(&k.points, self.cfg.loop_voxel_m)
+                loops::downsample(&k.points, self.cfg.loop_voxel_m, self.cfg.loop_max_points)
             } else {
                 Vec::new()
             },
