@@ -96,6 +96,61 @@ fn every_variant_loads_and_changes_only_its_own_fields() {
     }
 }
 
+/// The reality variants (issue 20) change only `[reality]`, the decoys and their windows, and
+/// the LiDARs' dropout probability; every effect of `[reality]` is on.
+#[test]
+fn the_reality_variants_differ_only_in_reality_decoys_and_dropouts() {
+    for (base, name) in [
+        ("roadway-500m", "roadway-500m-reality"),
+        ("parallel-roadways", "parallel-roadways-reality"),
+    ] {
+        let (text, scenario) = variant(name);
+        let got = differing(builtin(base), &text);
+        let foreign: Vec<_> = got
+            .iter()
+            .filter(|k| {
+                !(k.starts_with("reality.")
+                    || k.starts_with("faults.decoy[")
+                    || k.starts_with("network.decoys[")
+                    || (k.starts_with("sensors.lidars[") && k.ends_with("].dropout_probability"))
+                    || *k == "description")
+            })
+            .collect();
+        assert!(foreign.is_empty(), "{name}: {foreign:?}");
+        let reference = Scenario::load(base).unwrap();
+        assert_eq!(scenario.spec.seed, reference.spec.seed, "{name}");
+        assert_eq!(
+            scenario.motion().unwrap().duration_s(),
+            reference.motion().unwrap().duration_s(),
+            "{name}"
+        );
+        let r = &scenario.spec.reality;
+        let i = &r.imu;
+        assert!(
+            i.gyro_scale_factor_ppm > 0.0
+                && i.accel_scale_factor_ppm > 0.0
+                && i.misalignment_urad > 0.0
+                && i.gyro_bias_instability_deg_per_h > 0.0
+                && i.accel_bias_instability_ug > 0.0
+                && i.bias_correlation_time_s > 0.0,
+            "{name}: {i:?}"
+        );
+        assert!(r.wheels.latency_ms > 0.0 && r.wheels.track_error_m != 0.0);
+        assert!(r.start_position_error_m.iter().any(|v| *v != 0.0));
+        assert!(!r.movers.is_empty());
+        for l in &scenario.spec.sensors.lidars {
+            let e = r
+                .lidar(&l.name)
+                .unwrap_or_else(|| panic!("{name}: {}", l.name));
+            assert!(e.time_offset_ms != 0.0 && e.dust_fraction > 0.0);
+            assert!(e.mixed_pixel_probability > 0.0);
+            assert!(e.calibration_error.rpy_deg.iter().all(|v| *v != 0.0));
+            assert!(l.dropout_probability > 0.0);
+        }
+        assert!(!scenario.spec.faults.decoy.is_empty());
+    }
+}
+
 #[test]
 fn variants_say_what_they_are_about() {
     let (_, s) = variant("roadway-500m-tactical");

@@ -6,6 +6,7 @@
 //! a random walk b += σ_rw·√dt·n per sample.
 
 use super::motion::Motion;
+use super::reality::{ImuErrors, ImuReality};
 use super::scenario::ImuSpec;
 use crate::earth::EnuFrame;
 use crate::sensors::{ImuSample, TimeNs};
@@ -30,6 +31,10 @@ pub mod streams {
     pub const UWB: u64 = 4;
     pub const UWB_SURVEY: u64 = 5;
     pub const GNSS: u64 = 6;
+    /// `[reality.imu]`: the drawn scale factors, misalignment and first Gauss–Markov values …
+    pub const REALITY_IMU: u64 = 7;
+    /// … and the Gauss–Markov driving noise.
+    pub const REALITY_IMU_GM: u64 = 8;
     pub const LIDAR_STREAM_BASE: u64 = 1 << 48;
 }
 
@@ -62,6 +67,8 @@ pub struct ImuSynth {
     bias_g: Vector3<f64>,
     bias_a: Vector3<f64>,
     rng: ChaCha20Rng,
+    /// `[reality.imu]` (None: off) and its Gauss–Markov stream.
+    errors: Option<(ImuErrors, ChaCha20Rng)>,
 }
 
 impl ImuSynth {
@@ -82,7 +89,21 @@ impl ImuSynth {
             bias_g,
             bias_a,
             rng: stream_rng(seed, streams::IMU_NOISE),
+            errors: None,
         }
+    }
+
+    /// Adds the errors of `[reality.imu]` (nothing when they are all off).
+    pub fn with_reality(mut self, reality: &ImuReality, rate_hz: f64, seed: u64) -> Self {
+        let mut rng = stream_rng(seed, streams::REALITY_IMU);
+        self.errors = ImuErrors::new(reality, rate_hz, &mut rng)
+            .map(|e| (e, stream_rng(seed, streams::REALITY_IMU_GM)));
+        self
+    }
+
+    /// The drawn `[reality.imu]` errors, if on.
+    pub fn reality(&self) -> Option<&ImuErrors> {
+        self.errors.as_ref().map(|(e, _)| e)
     }
 
     pub fn period_ns(&self) -> TimeNs {
@@ -97,7 +118,11 @@ impl ImuSynth {
     /// The sample at absolute time `t_ns`; call in time order, once per period. The random walk
     /// advances by one period per call.
     pub fn sample(&mut self, motion: &Motion, frame: &EnuFrame, t_ns: TimeNs) -> ImuSample {
-        let (gyro, accel) = true_imu(motion, frame, motion.rel_s(t_ns));
+        let (mut gyro, mut accel) = true_imu(motion, frame, motion.rel_s(t_ns));
+        if let Some((e, rng)) = &mut self.errors {
+            (gyro, accel) = e.apply(&gyro, &accel);
+            e.step(rng);
+        }
         let n_g = normal3(&mut self.rng) * self.noise_g;
         let n_a = normal3(&mut self.rng) * self.noise_a;
         let sample = ImuSample {

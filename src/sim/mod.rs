@@ -8,6 +8,7 @@ pub mod locate;
 pub mod motion;
 pub mod output;
 pub mod quadrature;
+pub mod reality;
 pub mod route;
 pub mod scans;
 pub mod scenario;

@@ -92,6 +92,85 @@ struct TruthFile<'a> {
     faults: &'a FaultsSpec,
     lidars_simulated: bool,
     counts: &'a Counts,
+    /// `[reality]`'s truth (absent when it is off).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reality: Option<RealityTruth>,
+}
+
+/// What `[reality]` did: the drawn IMU errors and the true values behind config.toml's.
+#[derive(Serialize)]
+struct RealityTruth {
+    /// E of measured = (I + E)·true, row-major, dimensionless.
+    imu_gyro_error_row_major: Option<[f64; 9]>,
+    imu_accel_error_row_major: Option<[f64; 9]>,
+    /// The Gauss–Markov biases at the end of the run.
+    imu_gm_gyro_bias_end_rad_s: Option<[f64; 3]>,
+    imu_gm_accel_bias_end_mps2: Option<[f64; 3]>,
+    start_position_true_m: [f64; 3],
+    start_position_configured_m: [f64; 3],
+    wheel_latency_ms: f64,
+    wheel_track_true_m: f64,
+    wheel_track_configured_m: f64,
+    lidars: Vec<LidarTruth>,
+}
+
+#[derive(Serialize)]
+struct LidarTruth {
+    name: String,
+    /// The true T_I_L (config.toml has the calibrated one).
+    t_i_l_translation_m: [f64; 3],
+    t_i_l_quaternion_xyzw: [f64; 4],
+    /// Stamp − IMU clock at the same instant, ms.
+    time_offset_ms: f64,
+}
+
+fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[3 * r + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+fn reality_truth(
+    scenario: &Scenario,
+    motion: &Motion,
+    imu: &ImuSynth,
+    config: &Config,
+) -> Option<RealityTruth> {
+    let s = &scenario.spec;
+    if s.reality.is_off() {
+        return None;
+    }
+    let e = imu.reality();
+    Some(RealityTruth {
+        imu_gyro_error_row_major: e.map(|e| row_major(&e.e_gyro)),
+        imu_accel_error_row_major: e.map(|e| row_major(&e.e_accel)),
+        imu_gm_gyro_bias_end_rad_s: e.map(|e| e.gm_gyro.into()),
+        imu_gm_accel_bias_end_mps2: e.map(|e| e.gm_accel.into()),
+        start_position_true_m: motion.state_at(0.0).p.into(),
+        start_position_configured_m: config.alignment.position_m,
+        wheel_latency_ms: s.reality.wheels.latency_ms,
+        wheel_track_true_m: s.sensors.wheels.track_m,
+        wheel_track_configured_m: config.wheel.track_width_m,
+        lidars: s
+            .sensors
+            .lidars
+            .iter()
+            .map(|l| {
+                let t = l.t_i_l();
+                let q = t.rotation.coords;
+                LidarTruth {
+                    name: l.name.clone(),
+                    t_i_l_translation_m: t.translation.vector.into(),
+                    t_i_l_quaternion_xyzw: [q.x, q.y, q.z, q.w],
+                    time_offset_ms: s.reality.lidar(&l.name).map_or(0.0, |r| r.time_offset_ms),
+                }
+            })
+            .collect(),
+    })
 }
 
 /// The estimator configuration for this scenario: what a careful integrator would write for
@@ -124,7 +203,7 @@ pub fn estimator_config(
     c.wheel.rate_hz = w.rate_hz;
     c.wheel.pulses_per_revolution = w.pulses_per_rev as f64;
     c.wheel.radius_m = w.nominal_radius_m;
-    c.wheel.track_width_m = w.track_m;
+    c.wheel.track_width_m = w.track_m + s.reality.wheels.track_error_m;
     c.wheel.speed_noise = w.speed_noise;
     let t_i_o = scenario.t_i_o();
     c.wheel.extrinsic_t = t_i_o.translation.vector.into();
@@ -135,7 +214,8 @@ pub fn estimator_config(
     } else {
         // An underground start is a surveyed point: the true start of I.
         c.alignment.position_source = config::PositionSource::Configured;
-        c.alignment.position_m = motion.state_at(0.0).p.into();
+        c.alignment.position_m =
+            (motion.state_at(0.0).p + Vector3::from(s.reality.start_position_error_m)).into();
     }
     if let Some(g) = &s.sensors.gnss {
         c.gnss.lever_arm_m = g.lever_arm_m;
@@ -148,7 +228,10 @@ pub fn estimator_config(
             .lidars
             .iter()
             .map(|l| {
-                let t = l.t_i_l();
+                let t = match s.reality.lidar(&l.name) {
+                    Some(r) => r.configured_t_i_l(&l.t_i_l()),
+                    None => l.t_i_l(),
+                };
                 config::LidarConfig {
                     name: l.name.clone(),
                     model: lidar_model_name(l),
@@ -228,8 +311,14 @@ pub fn simulate(scenario: &Scenario, dir: &Path, opts: &SimOptions) -> Result<Si
         None
     };
 
-    let mut imu = ImuSynth::new(&s.sensors.imu, s.seed);
+    let mut imu = ImuSynth::new(&s.sensors.imu, s.seed).with_reality(
+        &s.reality.imu,
+        s.sensors.imu.rate_hz,
+        s.seed,
+    );
     let mut wheels = WheelSynth::new(&s.sensors.wheels, &s.faults.wheel_slip, s.seed);
+    // Latched `latency_ms` before the stamp (not before the run's start).
+    let wheel_latency = (s.reality.wheels.latency_ms * 1e6).round() as TimeNs;
     let mut beacons = BeaconSynth::new(s);
     let mut gnss = s
         .sensors
@@ -294,10 +383,10 @@ pub fn simulate(scenario: &Scenario, dir: &Path, opts: &SimOptions) -> Result<Si
                 next_imu += imu_period;
             }
             while next_wheel < w1 {
-                batch.push((
-                    next_wheel,
-                    Measurement::Wheel(wheels.sample(&motion, next_wheel)),
-                ));
+                let latched = (next_wheel - wheel_latency).max(start);
+                let mut ticks = wheels.sample(&motion, latched);
+                ticks.t = next_wheel;
+                batch.push((next_wheel, Measurement::Wheel(ticks)));
                 counts.wheel += 1;
                 next_wheel += wheel_period;
             }
@@ -382,6 +471,7 @@ pub fn simulate(scenario: &Scenario, dir: &Path, opts: &SimOptions) -> Result<Si
         faults: &s.faults,
         lidars_simulated: with_lidar,
         counts: &counts,
+        reality: reality_truth(scenario, &motion, &imu, &config),
     };
     let json = serde_json::to_string_pretty(&truth).context("cannot serialise truth.json")?;
     std::fs::write(dir.join("truth.json"), json)

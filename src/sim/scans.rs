@@ -54,7 +54,15 @@ impl<'w> LidarSynth<'w> {
             .lidars
             .iter()
             .enumerate()
-            .map(|(i, l)| Lidar::new(l, &format!("sensors.lidars[{i}]")))
+            .map(|(i, l)| {
+                Ok(
+                    Lidar::new(l, &format!("sensors.lidars[{i}]"))?.with_reality(
+                        scenario.spec.reality.lidar(&l.name),
+                        &scenario.spec.reality.movers,
+                        motion.start_ns(),
+                    ),
+                )
+            })
             .collect::<Result<Vec<_>>>()?;
         let periods = lidars.iter().map(|l| l.period_ns()).collect();
         Ok(Self {
@@ -130,7 +138,7 @@ impl<'w> LidarSynth<'w> {
             .par_iter()
             .map(|job| {
                 let lidar = &self.lidars[job.sensor];
-                let scan = lidar.scan(
+                let mut scan = lidar.scan(
                     self.world,
                     job.t0,
                     &pose_at,
@@ -139,6 +147,10 @@ impl<'w> LidarSynth<'w> {
                         decoys: job.decoys_visible,
                     },
                 );
+                // A LiDAR clock ahead of the IMU's (`[reality.lidars] time_offset_ms`).
+                if let Some(r) = self.scenario.spec.reality.lidar(&lidar.spec().name) {
+                    scan.t += r.time_offset_ns();
+                }
                 (job.t0 + lidar.period_ns(), Measurement::Lidar(scan))
             })
             .collect();

@@ -508,6 +508,12 @@ pub struct ScenarioSpec {
     pub sensors: SensorsSpec,
     #[serde(default)]
     pub faults: FaultsSpec,
+    /// Model mismatch (issue 20); absent: none.
+    #[serde(
+        default,
+        skip_serializing_if = "crate::sim::reality::RealitySpec::is_off"
+    )]
+    pub reality: crate::sim::reality::RealitySpec,
 }
 
 /// A loaded, validated scenario and the text it came from (for error lines later on).
@@ -843,6 +849,8 @@ impl Scenario {
         s.network
             .validate()
             .map_err(|e| FieldError::new(e.field, e.message))?;
+        let names: Vec<&str> = s.sensors.lidars.iter().map(|l| l.name.as_str()).collect();
+        s.reality.validate(&names)?;
 
         let r = &s.route;
         check(

@@ -41,8 +41,9 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 
 use crate::sensors::{LidarPoint, LidarScan, TimeNs};
+use crate::sim::reality::{DUST_REFLECTIVITY, LidarReality, MoverBox, MoverSpec};
 use crate::sim::world::bvh::PACKET;
-use crate::sim::world::{Hit, World};
+use crate::sim::world::{Hit, HitObject, World};
 use spec::{BodyBoxSpec, HAP_POINTS_PER_SECOND, LidarSpec};
 
 /// Half the vertical field of view of the OS1 models, degrees.
@@ -55,6 +56,8 @@ const HAP_LINES: usize = 6;
 const HAP_CHUNK: usize = 64;
 /// Range inside which the receiver saturates (intensity model).
 const INTENSITY_REF_RANGE_M: f64 = 10.0;
+/// Mixed-pixel draws use a stream seeded off the column's (see `os1_column`).
+const MIXED_PIXEL_SALT: u64 = 0x4d49_5845_445f_5058;
 /// Marks a ray without a return in the scan buffer.
 const NO_RETURN: u16 = u16::MAX;
 
@@ -92,7 +95,15 @@ pub struct Lidar {
     beams: usize,
     columns: usize,
     period_ns: i64,
+    /// `[reality]`: this LiDAR's dust and mixed pixels, and the movers (empty: none).
+    reality: Option<LidarReality>,
+    movers: Vec<MoverSpec>,
+    /// Time of t = 0 (the movers' clock), ns.
+    scenario_start_ns: TimeNs,
 }
+
+/// Most beams of a column (the OS1-128).
+const MAX_BEAMS: usize = 128;
 
 impl Lidar {
     /// Validates the spec (`path` names it in errors, e.g. `sensors.lidars[0]`).
@@ -130,7 +141,33 @@ impl Lidar {
             beams,
             columns,
             period_ns: spec.period_ns(),
+            reality: None,
+            movers: Vec::new(),
+            scenario_start_ns: 0,
         })
+    }
+
+    /// Adds `[reality]`'s effects on this LiDAR: its own (dust, mixed pixels) and the movers,
+    /// whose clock starts at `scenario_start_ns`.
+    pub fn with_reality(
+        mut self,
+        own: Option<&LidarReality>,
+        movers: &[MoverSpec],
+        scenario_start_ns: TimeNs,
+    ) -> Self {
+        self.reality = own
+            .filter(|r| r.dust_fraction > 0.0 || r.mixed_pixel_probability > 0.0)
+            .cloned();
+        self.movers = movers.to_vec();
+        self.scenario_start_ns = scenario_start_ns;
+        self
+    }
+
+    /// The movers' boxes at `t` (ns).
+    fn movers_at(&self, t: TimeNs, out: &mut Vec<MoverBox>) {
+        out.clear();
+        let rel = (t - self.scenario_start_ns) as f64 * 1e-9;
+        out.extend(self.movers.iter().map(|m| m.at(rel)));
     }
 
     pub fn spec(&self) -> &LidarSpec {
@@ -223,6 +260,10 @@ impl Lidar {
     ) {
         let noise: f64 = rng.sample(StandardNormal);
         let drop = rng.random::<f64>() < self.spec.dropout_probability;
+        let hit = match &self.reality {
+            Some(re) if re.dust_fraction > 0.0 => self.dust(hit, re, rng),
+            _ => hit,
+        };
         let Some(hit) = hit else {
             return;
         };
@@ -241,6 +282,75 @@ impl Lidar {
         };
     }
 
+    /// Airborne dust: a `dust_fraction` of the rays return from a particle cloud at a uniform
+    /// range in [min_range, dust_max_range] when that is nearer than the surface (two draws per
+    /// ray, after the noise and dropout draws).
+    fn dust(&self, hit: Option<Hit>, re: &LidarReality, rng: &mut ChaCha8Rng) -> Option<Hit> {
+        let (u, v) = (rng.random::<f64>(), rng.random::<f64>());
+        let lo = self.spec.min_range_m;
+        let range = lo + (re.dust_max_range_m - lo).max(0.0) * v;
+        if u < re.dust_fraction && hit.is_none_or(|h| range < h.range) {
+            return Some(Hit {
+                range,
+                reflectivity: DUST_REFLECTIVITY,
+                cos_incidence: 1.0,
+                retro: false,
+                object: HitObject::Dust,
+            });
+        }
+        hit
+    }
+
+    /// Mixed pixels along one OS1 column: where a beam's neighbour (the next beam) lies more
+    /// than `mixed_pixel_edge_m` off in range, the footprint straddles the edge and with
+    /// `mixed_pixel_probability` the return lands uniformly between the two ranges. Its own
+    /// stream (`rng`) so the column's noise draws are untouched.
+    fn mixed_pixels(&self, hits: &mut [Option<Hit>], rng: &mut ChaCha8Rng) {
+        let Some(re) = self
+            .reality
+            .as_ref()
+            .filter(|r| r.mixed_pixel_probability > 0.0)
+        else {
+            return;
+        };
+        for b in 0..hits.len().saturating_sub(1) {
+            let (Some(a), Some(c)) = (hits[b], hits[b + 1]) else {
+                continue;
+            };
+            let (u, w) = (rng.random::<f64>(), rng.random::<f64>());
+            if (a.range - c.range).abs() > re.mixed_pixel_edge_m
+                && u < re.mixed_pixel_probability
+                && let Some(h) = hits[b].as_mut()
+            {
+                h.range = a.range + (c.range - a.range) * w;
+            }
+        }
+    }
+
+    /// The nearer of `hit` and the movers' boxes along the ray.
+    fn with_movers(
+        boxes: &[MoverBox],
+        origin: &Vector3<f64>,
+        dir: &Vector3<f64>,
+        max_range: f64,
+        hit: Option<Hit>,
+    ) -> Option<Hit> {
+        let mut best = hit;
+        for (k, b) in boxes.iter().enumerate() {
+            let limit = best.map_or(max_range, |h| h.range);
+            if let Some((range, cos)) = b.intersect(origin, dir, limit) {
+                best = Some(Hit {
+                    range,
+                    reflectivity: b.reflectivity,
+                    cos_incidence: cos,
+                    retro: false,
+                    object: HitObject::Mover(k),
+                });
+            }
+        }
+        best
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn os1_column(
         &self,
@@ -256,30 +366,51 @@ impl Lidar {
         let t_g_l = pose_at(t_start_ns + t_off) * self.t_i_l;
         let origin = t_g_l.translation.vector;
         let base = j * self.beams;
+        let mut boxes = Vec::new();
+        if !self.movers.is_empty() {
+            self.movers_at(t_start_ns + t_off, &mut boxes);
+        }
         // The column's beams fire together from one origin: cast them as fans of PACKET.
-        let mut dirs_l = [Vector3::zeros(); PACKET];
+        let n_all = out.len().min(MAX_BEAMS);
+        let mut dirs_l = [Vector3::zeros(); MAX_BEAMS];
+        let mut hits = [None; MAX_BEAMS];
         let mut dirs = [Vector3::zeros(); PACKET];
-        let mut hits = [None; PACKET];
-        for (k, out) in out.chunks_mut(PACKET).enumerate() {
-            let first = base + k * PACKET;
-            let n = out.len();
+        for k in 0..n_all.div_ceil(PACKET) {
+            let first = k * PACKET;
+            let n = PACKET.min(n_all - first);
             for i in 0..n {
-                dirs_l[i] = self.directions[first + i].cast::<f64>();
-                dirs[i] = t_g_l.rotation * dirs_l[i];
+                dirs_l[first + i] = self.directions[base + first + i].cast::<f64>();
+                dirs[i] = t_g_l.rotation * dirs_l[first + i];
             }
             world.cast_fan(
                 &origin,
                 &dirs[..n],
-                &self.blocked[first..first + n],
+                &self.blocked[base + first..base + first + n],
                 self.spec.max_range_m,
                 options.decoys,
-                &mut hits[..n],
+                &mut hits[first..first + n],
             );
-            // (A blocked ray has no hit: `point` still draws its randoms.)
-            for (i, slot) in out.iter_mut().enumerate() {
-                let ring = (k * PACKET + i) as u16;
-                self.point(hits[i], &dirs_l[i], rng, t_off as u32, ring, slot);
+            if !boxes.is_empty() {
+                for i in 0..n {
+                    if !self.blocked[base + first + i] {
+                        hits[first + i] = Self::with_movers(
+                            &boxes,
+                            &origin,
+                            &dirs[i],
+                            self.spec.max_range_m,
+                            hits[first + i],
+                        );
+                    }
+                }
             }
+        }
+        if self.reality.is_some() {
+            let mut mixed = ChaCha8Rng::seed_from_u64(rng.random::<u64>() ^ MIXED_PIXEL_SALT);
+            self.mixed_pixels(&mut hits[..n_all], &mut mixed);
+        }
+        // (A blocked ray has no hit: `point` still draws its randoms.)
+        for (b, slot) in out.iter_mut().enumerate().take(n_all) {
+            self.point(hits[b], &dirs_l[b], rng, t_off as u32, b as u16, slot);
         }
     }
 
@@ -312,7 +443,14 @@ impl Lidar {
             } else {
                 let dir = t_g_l.rotation * d;
                 let origin = t_g_l.translation.vector;
-                world.cast_with(&origin, &dir, self.spec.max_range_m, options.decoys)
+                let hit = world.cast_with(&origin, &dir, self.spec.max_range_m, options.decoys);
+                if self.movers.is_empty() {
+                    hit
+                } else {
+                    let mut boxes = Vec::new();
+                    self.movers_at(t, &mut boxes);
+                    Self::with_movers(&boxes, &origin, &dir, self.spec.max_range_m, hit)
+                }
             };
             self.point(hit, &d, rng, t_off as u32, line as u16, slot);
         }

@@ -69,6 +69,10 @@ pub enum HitObject {
     Target(u32),
     /// The decoy with this index in `network.decoys`.
     Decoy(usize),
+    /// Airborne dust (`[reality.lidars]`, never in the world's geometry).
+    Dust,
+    /// The mover with this index in `reality.movers`.
+    Mover(usize),
 }
 
 /// A ray's first real surface.
