@@ -727,6 +727,10 @@ impl Config {
             ("keyframe_distance_m", lo.keyframe_distance_m),
             ("keyframe_angle_deg", lo.keyframe_angle_deg),
             ("timeout_s", lo.timeout_s),
+            ("nis_gate_per_row", lo.nis_gate_per_row),
+            ("max_correction_m", lo.max_correction_m),
+            ("max_correction_deg", lo.max_correction_deg),
+            ("reseed_after_s", lo.reseed_after_s),
         ] {
             check(
                 positive(v),
@@ -740,6 +744,8 @@ impl Config {
             ("degeneracy_threshold", lo.degeneracy_threshold),
             ("map_drift_deg_per_sqrt_m", lo.map_drift_deg_per_sqrt_m),
             ("map_drift_m_per_sqrt_m", lo.map_drift_m_per_sqrt_m),
+            ("robust_kernel_k", lo.robust_kernel_k),
+            ("confirm_s", lo.confirm_s),
         ] {
             check(
                 non_negative(v),

@@ -89,6 +89,95 @@ fn lidar_frontend_on_the_short_corridor() {
     assert!(no_wheels.ape_stats.rmse < 0.3);
 
     bad_scans(dir.path());
+    clock_offset(dir.path());
+    refused_sweeps(dir.path());
+}
+
+/// Feeds `ms` (stable-sorted by stamp, as the replay merges them) and returns the counters and
+/// the poses.
+fn run_on(
+    cfg: &Config,
+    mut ms: Vec<Measurement>,
+) -> (
+    minenav::estimator::Counters,
+    Vec<minenav::estimator::PoseEstimate>,
+) {
+    ms.sort_by_key(|m| m.time());
+    let mut est = Estimator::new(cfg).unwrap();
+    let mut poses = Vec::new();
+    for m in &ms {
+        est.handle(m, &mut |p| poses.push(*p));
+    }
+    (est.counters().clone(), poses)
+}
+
+/// Issue 20's failure: with the LiDAR's stamps a few ms off the IMU's grid, a sweep ordered by
+/// its stamp closes before the IMU has passed the previous one's end. One waiting slot dropped
+/// every sweep (0 updates); the queue registers them all.
+fn clock_offset(dir: &Path) {
+    let cfg = Config::load(&dir.join("config.toml")).unwrap();
+    let shifted: Vec<Measurement> = common::measurements(dir)
+        .into_iter()
+        .map(|m| match m {
+            Measurement::Lidar(mut scan) => {
+                scan.t += 3_000_000;
+                Measurement::Lidar(scan)
+            }
+            m => m,
+        })
+        .collect();
+    let (c, poses) = run_on(&cfg, shifted);
+    println!("LiDAR clock 3 ms ahead: {:?}", c.lidar);
+    assert_eq!(c.lidar.sweeps_dropped, 0);
+    assert!(c.lidar.updates + 3 >= c.lidar.sweeps, "{:?}", c.lidar);
+    let truth = common::truth(dir);
+    let last = poses.last().unwrap();
+    let j = truth.t_ns.binary_search(&last.t).unwrap();
+    let err = (last.pose.translation.vector - truth.poses[j].translation.vector).norm();
+    assert!(
+        err < 0.2,
+        "end error {err} m with a 3 ms LiDAR clock offset"
+    );
+}
+
+/// Sweeps that arrive but do not fit (every point 1.5 m off for 4 s, as a LiDAR knocked on its
+/// mount): refused and counted, never inserted, DEGRADED raised while they last, the map
+/// started again after `reseed_after_s`, the pose finite throughout.
+fn refused_sweeps(dir: &Path) {
+    let cfg = Config::load(&dir.join("config.toml")).unwrap();
+    let clean = common::measurements(dir);
+    let t0 = clean[0].time();
+    let (from, to) = (t0 + 25_000_000_000, t0 + 29_000_000_000);
+    let knocked: Vec<Measurement> = clean
+        .into_iter()
+        .map(|m| match m {
+            Measurement::Lidar(mut scan) if scan.t >= from && scan.t < to => {
+                for p in &mut scan.points {
+                    p.x += 1.5;
+                }
+                Measurement::Lidar(scan)
+            }
+            m => m,
+        })
+        .collect();
+    let (c, poses) = run_on(&cfg, knocked);
+    println!("knocked LiDAR: {:?}", c.lidar);
+    assert!(c.lidar.refused.total() >= 15, "{:?}", c.lidar.refused);
+    assert!(c.lidar.map_reseeds >= 1);
+    assert_eq!(c.filter_resets, 0);
+    let degraded = |a: i64, b: i64| {
+        poses
+            .iter()
+            .filter(|p| p.t >= a && p.t < b)
+            .any(|p| p.status & status::DEGRADED != 0)
+    };
+    assert!(degraded(from + 1_200_000_000, to));
+    assert!(!degraded(from - 5_000_000_000, from));
+    assert!(
+        poses
+            .iter()
+            .all(|p| p.pose.translation.vector.iter().all(|v| v.is_finite()))
+    );
 }
 
 /// Corrupts the LiDAR stream of the clean log and feeds the estimator directly.

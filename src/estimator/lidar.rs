@@ -1,28 +1,40 @@
-//! The LiDAR in the estimator: scans of the configured LiDARs merge into sweeps, a sweep waits
-//! until the IMU has passed its end, and is then deskewed, registered to the local map by the
-//! iterated update, and inserted into the map. Keyframes (deskewed points, pose, covariance)
-//! go to the backend's sink.
+//! The LiDAR in the estimator: scans of the configured LiDARs merge into sweeps, a closed sweep
+//! waits in a queue until the IMU has passed its end, and is then deskewed, registered to the
+//! local map by the iterated update, and inserted into the map. Keyframes (deskewed points,
+//! pose, covariance) go to the backend's sink.
 //!
 //! A sweep closes when every configured LiDAR has given a scan, when a LiDAR gives its next
-//! scan, or when the IMU reaches its end (a LiDAR has stopped). Bad scans are
-//! counted and skipped — empty or all-invalid, stamped before the LiDAR's previous scan, too
-//! late for the filter — and the filter carries on on INS and wheels; when the map no longer
-//! overlaps (after a long outage), the sweep is inserted at the INS pose and the LiDAR takes
-//! over again from the next one.
+//! scan, or when the IMU reaches its end (a LiDAR has stopped). Bad scans are counted and
+//! skipped — empty or all-invalid, stamped before the LiDAR's previous scan, too late for the
+//! filter. A registration is refused (counted by [`Refusal`], never inserted into the map, the
+//! filter carrying on on INS and wheels, DEGRADED once refusals last `timeout_s`) when too few
+//! points find a plane, when its innovation χ² per row is above `nis_gate_per_row`, or when it
+//! would move the pose more than the INS could have drifted; after `reseed_after_s` of refusals
+//! (a long outage, a map that no longer fits) the map starts again at the INS pose through the
+//! same path as the first sweep (`Eskf::start_map`: the map states and their correlations
+//! reset). Points the map does not explain wait for confirmation ([`Confirmer`]).
 
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
 use crate::config::Config;
-use crate::filter::{Eskf, UpdateOutcome};
+use crate::filter::{Eskf, Gate, UpdateOutcome};
 use crate::ins::NavState;
 use crate::lidar::{
-    Degeneracy, OdometryConfig, Plane, PointRejections, PointToPlane, PoseHistory, Preprocessor,
-    RegistrationStats, SweepPoint, VoxelMap,
+    Confirmer, Degeneracy, MIN_MATCHED, OdometryConfig, Plane, PointRejections, PointToPlane,
+    PoseHistory, Preprocessor, RegistrationStats, SweepPoint, VoxelMap,
 };
+use crate::math::so3;
 use crate::sensors::{LidarScan, TimeNs};
 use anyhow::Result;
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion};
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::time::Instant;
+
+/// Closed sweeps that may wait for the IMU at once: the INS history's 2 s at 10 Hz.
+const MAX_READY: usize = 20;
+/// Log-once bits of this module (high bits: `estimator::LOG_*` takes the low ones).
+const LOG_LIDAR_QUEUE: u32 = 1 << 24;
+const LOG_LIDAR_RESEED: u32 = 1 << 25;
 
 /// The LiDAR frontend's counters (in the replay's summary).
 #[derive(Clone, Debug, Default, Serialize, PartialEq, Eq)]
@@ -31,17 +43,81 @@ pub struct LidarCounters {
     pub scans_empty: u64,
     pub scans_stamp_backwards: u64,
     pub sweeps: u64,
-    /// Sweeps replaced by a newer one before the IMU reached their end (IMU stalled).
+    /// Sweeps dropped because `MAX_READY` closed sweeps were already waiting for the IMU to
+    /// reach their ends (the IMU stalled or lags the LiDAR by more than that many sweeps).
     pub sweeps_dropped: u64,
     /// Sweeps older than the INS history (the LiDAR's stream lags by seconds): dropped.
     pub sweeps_late: u64,
     pub sweeps_degenerate: u64,
     pub updates: u64,
-    /// Sweeps the registration could not use (too few planes): inserted at the INS pose.
-    pub updates_failed: u64,
+    /// Sweeps refused, by reason: never used, never inserted into the map.
+    pub refused: Refusals,
+    /// Local maps started again after `reseed_after_s` of refused sweeps.
     pub map_reseeds: u64,
     pub keyframes: u64,
     pub points: PointRejections,
+    /// Points of registered sweeps not inserted: the map did not explain them and their voxel
+    /// was not seen again `confirm_s` later (yet).
+    pub points_held_back: u64,
+}
+
+/// Why a sweep was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Refusal {
+    /// Fewer than `MIN_MATCHED` points found a plane.
+    TooFewPlanes,
+    /// The innovation χ² per row was above `nis_gate_per_row`.
+    Innovation,
+    /// The registration moved the pose more than `max_correction_m` / `_deg`.
+    Correction,
+    /// Singular equations or a non-finite result.
+    Numerical,
+}
+
+/// Refused sweeps counted by [`Refusal`].
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq, Eq)]
+pub struct Refusals {
+    pub too_few_planes: u64,
+    pub innovation: u64,
+    pub correction: u64,
+    pub numerical: u64,
+}
+
+impl Refusals {
+    fn count(&mut self, why: Refusal) {
+        *match why {
+            Refusal::TooFewPlanes => &mut self.too_few_planes,
+            Refusal::Innovation => &mut self.innovation,
+            Refusal::Correction => &mut self.correction,
+            Refusal::Numerical => &mut self.numerical,
+        } += 1;
+    }
+
+    pub fn total(&self) -> u64 {
+        self.too_few_planes + self.innovation + self.correction + self.numerical
+    }
+}
+
+/// What became of one sweep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "outcome", content = "refusal")]
+pub enum SweepOutcome {
+    /// The first sweep: the local map starts with it.
+    MapStarted,
+    /// Registered: the filter was updated and the sweep inserted.
+    Updated,
+    /// Not used and not inserted.
+    Refused(Refusal),
+    /// Refused after `reseed_after_s` of refusals: a new local map starts with it.
+    Reseeded,
+}
+
+impl SweepOutcome {
+    /// Whether the sweep's points go into the map (a refused sweep's pose is the INS's).
+    pub fn inserts(self) -> bool {
+        !matches!(self, SweepOutcome::Refused(_))
+    }
 }
 
 /// One sweep's report (replay's degeneracy.jsonl).
@@ -53,7 +129,8 @@ pub struct ScanReport {
     #[serde(flatten)]
     pub registration: RegistrationStats,
     pub degenerate: bool,
-    pub outcome: &'static str,
+    #[serde(flatten)]
+    pub outcome: SweepOutcome,
     #[serde(skip)]
     pub timing: ScanTiming,
 }
@@ -145,17 +222,23 @@ pub struct LidarOdometry {
     all_lidars: u64,
     pre: Preprocessor,
     open: OpenSweep,
-    ready: OpenSweep,
-    has_ready: bool,
+    /// Closed sweeps in time order, each waiting for the IMU to pass its end.
+    ready: VecDeque<OpenSweep>,
+    /// Emptied sweeps kept for reuse (their buffers keep their capacity).
+    spare: Vec<OpenSweep>,
     last_scan: Vec<TimeNs>,
     history: PoseHistory,
     map: VoxelMap,
+    /// Holds back the points the map does not explain until they are seen again.
+    confirm: Confirmer,
     planes: Vec<Plane>,
     threads: usize,
     /// Time of the last accepted (or map-seeding) sweep.
     last_good: Option<TimeNs>,
     /// Time of the last sweep registered (an accepted update).
     last_registered: Option<TimeNs>,
+    /// When the current local map was started (first sweep or a re-seed).
+    map_started: Option<TimeNs>,
     degenerate: bool,
     last_keyframe: Option<Isometry3<f64>>,
     keyframe_sink: Option<Box<dyn FnMut(Keyframe) + Send>>,
@@ -193,14 +276,16 @@ impl LidarOdometry {
             lidars,
             pre: Preprocessor::new(&odo),
             open: OpenSweep::new(),
-            ready: OpenSweep::new(),
-            has_ready: false,
+            ready: VecDeque::with_capacity(MAX_READY + 1),
+            spare: Vec::with_capacity(MAX_READY + 1),
             history,
             map: VoxelMap::new(&odo),
+            confirm: Confirmer::new(odo.filter_size_map, odo.confirm_s),
             planes: Vec::new(),
             threads,
             last_good: None,
             last_registered: None,
+            map_started: None,
             degenerate: false,
             last_keyframe: None,
             keyframe_sink: None,
@@ -257,7 +342,7 @@ impl LidarOdometry {
 
     /// End time of the sweep waiting for the filter, if one is.
     pub fn ready_at(&self) -> Option<TimeNs> {
-        self.has_ready.then_some(self.ready.end)
+        self.ready.front().map(|r| r.end)
     }
 
     /// Takes a scan in.
@@ -280,7 +365,7 @@ impl LidarOdometry {
         }
         self.last_scan[k] = scan.t;
         if self.open.lidars & (1 << k) != 0 {
-            self.close();
+            self.close(logged);
         }
         if self.open.lidars == 0 {
             self.pre.begin_sweep();
@@ -306,7 +391,7 @@ impl LidarOdometry {
         self.open.points_in += scan.points.len();
         self.open.lidars |= 1 << k;
         if self.open.lidars == self.all_lidars {
-            self.close();
+            self.close(logged);
         }
     }
 
@@ -314,24 +399,37 @@ impl LidarOdometry {
     /// a time-ordered replay every scan of the sweep has arrived long before (scans are stamped
     /// at their start); live, where a scan comes after its sweep, this is how long the other
     /// LiDARs' scans are waited for. A LiDAR still missing then has stopped.
-    pub fn close_due(&mut self, imu_t: TimeNs) {
+    pub fn close_due(&mut self, imu_t: TimeNs, logged: &mut Logged) {
         if self.open.lidars != 0 {
             let grace = ((self.open.end - self.open.start) / 2).max(50_000_000);
             if imu_t >= self.open.end.saturating_add(grace) {
-                self.close();
+                self.close(logged);
             }
         }
     }
 
-    fn close(&mut self) {
+    /// Queues the open sweep. A sweep waits for the IMU to pass its end; in a replay ordered
+    /// by stamp a scan comes at its start, so the next sweep closes while this one still waits
+    /// whenever the IMU has no sample between the one's end and the next's start (a LiDAR
+    /// clock offset that is not a multiple of the IMU period): hence a queue, not one slot.
+    fn close(&mut self, logged: &mut Logged) {
         if self.open.lidars == 0 {
             return;
         }
-        if self.has_ready {
+        if self.ready.len() >= MAX_READY
+            && let Some(mut old) = self.ready.pop_front()
+        {
             self.counters.sweeps_dropped += 1;
+            logged.once(
+                LOG_LIDAR_QUEUE,
+                "LiDAR sweeps closing faster than the IMU reaches their ends: oldest dropped",
+            );
+            old.clear();
+            self.spare.push(old);
         }
-        std::mem::swap(&mut self.open, &mut self.ready);
-        self.has_ready = true;
+        let next = self.spare.pop().unwrap_or_else(OpenSweep::new);
+        let done = std::mem::replace(&mut self.open, next);
+        self.ready.push_back(done);
         self.open.clear();
         self.counters.sweeps += 1;
     }
@@ -341,26 +439,26 @@ impl LidarOdometry {
     /// points are then moved to the filter's time with the INS's motion since the sweep's end.
     /// A sweep older than the INS history is dropped.
     pub fn process(&mut self, f: &mut Eskf, filter_t: TimeNs, max_iter: u32, logged: &mut Logged) {
-        if !self.has_ready {
+        let Some(mut sweep) = self.ready.pop_front() else {
             return;
-        }
-        self.has_ready = false;
-        let t_end = self.ready.end.max(filter_t);
+        };
+        let t_end = sweep.end.max(filter_t);
         if self
             .history
             .span()
-            .is_none_or(|(oldest, _)| self.ready.start < oldest)
+            .is_none_or(|(oldest, _)| sweep.start < oldest)
         {
             self.counters.sweeps_late += 1;
-            self.ready.clear();
+            sweep.clear();
+            self.spare.push(sweep);
             return;
         }
         let mut timing = ScanTiming {
-            preprocess: self.ready.preprocess_s,
+            preprocess: sweep.preprocess_s,
             ..ScanTiming::default()
         };
         let (clock, cpu) = (Instant::now(), thread_cpu_s());
-        let mut points = std::mem::take(&mut self.ready.points);
+        let mut points = std::mem::take(&mut sweep.points);
         self.history
             .deskew(t_end, &mut points, &mut self.counters.points);
         timing.deskew = clock.elapsed().as_secs_f64();
@@ -371,51 +469,72 @@ impl LidarOdometry {
         };
         let outcome = if self.map.is_empty() {
             f.start_map();
-            "map started"
+            self.map_started = Some(t_end);
+            SweepOutcome::MapStarted
         } else {
-            // The map's rotation error turns about the vehicle (see `filter::state`).
-            f.anchor_map_at(&f.x.nav.p.clone());
-            self.planes.resize(points.len(), Plane::default());
-            let mut model = PointToPlane::new(
-                &points,
-                &self.map,
-                &self.cfg,
-                &mut self.planes,
-                self.threads,
-            );
-            let result = f.update(&mut model, max_iter, None);
-            stats = model.stats;
-            match result {
-                UpdateOutcome::Accepted { .. } => {
-                    self.counters.updates += 1;
-                    self.last_registered = Some(t_end);
-                    "updated"
-                }
-                _ => {
-                    self.counters.updates_failed += 1;
+            self.register(f, &points, max_iter, &mut stats)
+        };
+        let outcome = match outcome {
+            SweepOutcome::Refused(why) => {
+                self.counters.refused.count(why);
+                logged.once(
+                    LOG_LIDAR_UNREGISTERED,
+                    &format!("LiDAR sweep refused ({why:?}): not used, not inserted into the map"),
+                );
+                // Sweeps keep coming and none fits: the map no longer does (a long outage, a
+                // map built wrong). Start a new one at the INS pose, through the one path.
+                let since = self
+                    .last_good
+                    .max(self.map_started)
+                    .or(self.started)
+                    .unwrap_or(t_end);
+                if (t_end - since) as f64 * 1e-9 >= self.cfg.reseed_after_s {
+                    self.map.clear();
+                    self.confirm.clear();
+                    f.start_map();
+                    self.map_started = Some(t_end);
+                    self.counters.map_reseeds += 1;
                     logged.once(
-                        LOG_LIDAR_UNREGISTERED,
-                        "LiDAR sweep not registered (too few planes): inserted at the INS pose",
+                        LOG_LIDAR_RESEED,
+                        "LiDAR sweeps refused for reseed_after_s: local map started again",
                     );
-                    "not registered"
+                    SweepOutcome::Reseeded
+                } else {
+                    outcome
                 }
             }
+            o => o,
         };
         timing.register = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
-        if outcome == "not registered" {
-            self.counters.map_reseeds += 1;
+        if outcome.inserts() {
+            // Into the map's frame (not G): the map stays one rigid body whose error the
+            // filter estimates. A registered sweep's points the map did not explain wait for
+            // confirmation (dust, moving bodies); a new map takes the whole sweep.
+            let (r, t) = f.x.map.pose_in_map(&f.x.nav.r, &f.x.nav.p);
+            let registered = outcome == SweepOutcome::Updated;
+            self.planes.resize(points.len(), Plane::default());
+            for (q, plane) in points.iter().zip(&self.planes) {
+                let m = r * q.p + t;
+                if !registered || plane.valid || self.confirm.offer(&m, t_end) {
+                    self.map.insert(&m);
+                } else {
+                    self.counters.points_held_back += 1;
+                }
+            }
+            self.confirm.purge(t_end);
+            self.map.evict_far(&t);
         }
-        // Into the map's frame (not G): the map stays one rigid body whose error the filter
-        // estimates.
-        let (r, t) = f.x.map.pose_in_map(&f.x.nav.r, &f.x.nav.p);
-        for q in &points {
-            self.map.insert(&(r * q.p + t));
-        }
-        self.map.evict_far(&t);
         timing.map = clock.elapsed().as_secs_f64();
-        timing.thread_cpu = self.ready.cpu_s + thread_cpu_s() - cpu;
-        self.last_good = Some(t_end);
+        timing.thread_cpu = sweep.cpu_s + thread_cpu_s() - cpu;
+        // DEGRADED follows this: a sweep that arrives but is refused is not LiDAR.
+        if matches!(outcome, SweepOutcome::Updated | SweepOutcome::MapStarted) {
+            self.last_good = Some(t_end);
+        }
+        if outcome == SweepOutcome::Updated {
+            self.counters.updates += 1;
+            self.last_registered = Some(t_end);
+        }
         let degenerate = stats
             .degeneracy
             .as_ref()
@@ -424,12 +543,14 @@ impl LidarOdometry {
         if degenerate {
             self.counters.sweeps_degenerate += 1;
         }
-        self.keyframe(f, t_end, &points);
+        if outcome.inserts() {
+            self.keyframe(f, t_end, &points);
+        }
         if self.collect {
             self.reports.push(ScanReport {
                 t: t_end as f64 * 1e-9,
-                points_in: self.ready.points_in,
-                lidars: self.ready.lidars.count_ones(),
+                points_in: sweep.points_in,
+                lidars: sweep.lidars.count_ones(),
                 registration: stats,
                 degenerate,
                 outcome,
@@ -438,8 +559,56 @@ impl LidarOdometry {
         }
         // Give the buffer back for the next sweep (no allocation once warm).
         points.clear();
-        self.ready.points = points;
-        self.ready.clear();
+        sweep.points = points;
+        sweep.clear();
+        self.spare.push(sweep);
+    }
+
+    /// The iterated update against the map, and the checks of its result: enough planes, the
+    /// innovation gate, a correction the INS could have needed.
+    fn register(
+        &mut self,
+        f: &mut Eskf,
+        points: &[SweepPoint],
+        max_iter: u32,
+        stats: &mut RegistrationStats,
+    ) -> SweepOutcome {
+        // The map's rotation error turns about the vehicle (see `filter::state`).
+        f.anchor_map_at(&f.x.nav.p.clone());
+        let (x0, p0) = (f.x, f.p);
+        self.planes.resize(points.len(), Plane::default());
+        let mut model =
+            PointToPlane::new(points, &self.map, &self.cfg, &mut self.planes, self.threads);
+        let result = f.update_gated(
+            &mut model,
+            max_iter,
+            Gate::PerRow(self.cfg.nis_gate_per_row),
+        );
+        *stats = model.stats;
+        let rows = stats.matched.max(1) as f64;
+        match result {
+            UpdateOutcome::Accepted { chi2, .. } => {
+                stats.nis_per_row = chi2 / rows;
+                let dp = (f.x.nav.p - x0.nav.p).norm();
+                let dth = so3::log(&(x0.nav.r.transpose() * f.x.nav.r)).norm();
+                if dp > self.cfg.max_correction_m
+                    || dth.to_degrees() > self.cfg.max_correction_deg
+                    || !f.x.is_finite()
+                {
+                    f.restore(x0, p0);
+                    return SweepOutcome::Refused(Refusal::Correction);
+                }
+                SweepOutcome::Updated
+            }
+            UpdateOutcome::Rejected { chi2 } => {
+                stats.nis_per_row = chi2 / rows;
+                SweepOutcome::Refused(Refusal::Innovation)
+            }
+            UpdateOutcome::Failed if stats.matched < MIN_MATCHED => {
+                SweepOutcome::Refused(Refusal::TooFewPlanes)
+            }
+            UpdateOutcome::Failed => SweepOutcome::Refused(Refusal::Numerical),
+        }
     }
 
     fn keyframe(&mut self, f: &Eskf, t: TimeNs, points: &[SweepPoint]) {

@@ -393,7 +393,7 @@ impl Estimator {
                 return;
             };
             if let Some(l) = &mut self.lidar {
-                l.close_due(s.t);
+                l.close_due(s.t, &mut self.logged);
             }
             let wheel_t = n.wheels.front().map(|w| w.t);
             // A sweep that came after its end is due now.

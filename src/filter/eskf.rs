@@ -202,6 +202,16 @@ pub trait MeasurementModel {
     }
 }
 
+/// The innovation gate of an update: on the χ² at the prior, rᵀ(H P Hᵀ + R)⁻¹r.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Gate {
+    None,
+    /// Refused above this χ².
+    Total(f64),
+    /// Refused above this χ² per scalar row (for models whose row count varies, a LiDAR sweep).
+    PerRow(f64),
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UpdateOutcome {
     Accepted {
@@ -444,6 +454,24 @@ impl Eskf {
         max_iter: u32,
         gate: Option<f64>,
     ) -> UpdateOutcome {
+        self.update_gated(model, max_iter, gate.map_or(Gate::None, Gate::Total))
+    }
+
+    /// Puts back a state and covariance saved before an update whose result the caller
+    /// refuses (e.g. a LiDAR correction too large to be believed).
+    pub fn restore(&mut self, x: State, p: Cov) {
+        self.x = x;
+        self.p = p;
+        self.last_good = (x, p);
+    }
+
+    /// [`Self::update`] with any [`Gate`].
+    pub fn update_gated(
+        &mut self,
+        model: &mut dyn MeasurementModel,
+        max_iter: u32,
+        gate: Gate,
+    ) -> UpdateOutcome {
         let Some(p_inv) = self.p.cholesky().map(|c| c.inverse()) else {
             self.reset("covariance is not positive definite before an update");
             return UpdateOutcome::Failed;
@@ -464,9 +492,13 @@ impl Eskf {
             };
             if it == 0 {
                 chi2 = eq.rr - eq.eta.dot(&chol.solve(&eq.eta));
-                if let Some(g) = gate
-                    && chi2 > g
-                {
+                let limit = match gate {
+                    Gate::None => f64::INFINITY,
+                    Gate::Total(g) => g,
+                    Gate::PerRow(g) => g * eq.rows as f64,
+                };
+                // (A NaN χ² is refused as well.)
+                if !(chi2 <= limit) {
                     return UpdateOutcome::Rejected { chi2 };
                 }
             }

@@ -9,7 +9,7 @@ pub mod wheel;
 pub mod zupt;
 
 pub use eskf::{
-    Eskf, MeasurementModel, NormalEquations, ProcessNoise, UpdateOutcome, interpolate_sample,
+    Eskf, Gate, MeasurementModel, NormalEquations, ProcessNoise, UpdateOutcome, interpolate_sample,
     map_coupling,
 };
 pub use state::{Cov, ErrorVec, MapFrame, N, State, idx};

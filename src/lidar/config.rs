@@ -51,6 +51,23 @@ pub struct OdometryConfig {
     pub map_drift_deg_per_sqrt_m: f64,
     /// … and this many metres of translation per √m.
     pub map_drift_m_per_sqrt_m: f64,
+    /// Huber's kernel on the point rows: a residual beyond this many `point_noise_m` is
+    /// down-weighted (1.345: 95 % efficiency on Gaussian rows, Huber 1981); 0 = off.
+    pub robust_kernel_k: f64,
+    /// A sweep whose innovation χ² at the prior exceeds this per point row is refused (its
+    /// rows do not fit the map as the noise model says: wrong association, a moved map).
+    pub nis_gate_per_row: f64,
+    /// A registration that moves the pose by more than this from the INS prior is refused,
+    /// m and degrees (no INS + wheels drifts that far over `timeout_s`).
+    pub max_correction_m: f64,
+    pub max_correction_deg: f64,
+    /// After this long of sweeps arriving but refused, the map is started again at the INS
+    /// pose (the old one no longer fits), s.
+    pub reseed_after_s: f64,
+    /// A registered sweep's point that found no plane of the map goes in only when its map
+    /// voxel has a point again this long after (dust and moving bodies do not), s; 0 = at
+    /// once (FAST-LIO).
+    pub confirm_s: f64,
 }
 
 impl Default for OdometryConfig {
@@ -76,6 +93,12 @@ impl Default for OdometryConfig {
             timeout_s: 1.0,
             map_drift_deg_per_sqrt_m: 0.001,
             map_drift_m_per_sqrt_m: 0.0001,
+            robust_kernel_k: 1.345,
+            nis_gate_per_row: 9.0,
+            max_correction_m: 0.5,
+            max_correction_deg: 2.0,
+            reseed_after_s: 2.0,
+            confirm_s: 1.0,
         }
     }
 }

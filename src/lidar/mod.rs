@@ -14,6 +14,7 @@
 //! - [`degeneracy`]: eigen-analysis of the LiDAR information; weak directions are projected out.
 
 pub mod config;
+pub mod confirm;
 pub mod degeneracy;
 pub mod deskew;
 pub mod plane;
@@ -22,10 +23,11 @@ pub mod registration;
 pub mod voxel_map;
 
 pub use config::OdometryConfig;
+pub use confirm::Confirmer;
 pub use degeneracy::{Degeneracy, WeakDirection};
 pub use deskew::PoseHistory;
 pub use preprocess::{PointRejections, Preprocessor, SweepPoint};
-pub use registration::{Plane, PointToPlane, RegistrationStats};
+pub use registration::{MIN_MATCHED, Plane, PointToPlane, RegistrationStats};
 pub use voxel_map::VoxelMap;
 
 /// Packs integer voxel coordinates (21 bits each: ±1 048 576 voxels, ±524 km at 0.5 m) into one

@@ -14,7 +14,8 @@
 //! again after a step that converged; in between, the stored planes are re-linearised at the new
 //! iterate. The update stops after a second converged step (or at `max_iteration`).
 //! Per-point outliers are dropped by FAST-LIO2's test 1 − 0.9 |h| / √|p| > 0.9 (a residual may
-//! grow with the square root of the range). The weak directions of the summed information
+//! grow with the square root of the range), and the rows left are weighted by Huber's kernel
+//! (`robust_kernel_k`). The weak directions of the summed information
 //! are projected out ([`super::degeneracy`]).
 //!
 //! The point loop runs in fixed chunks whose partial sums are added in chunk order, so the
@@ -46,6 +47,8 @@ pub struct RegistrationStats {
     pub iterations: u32,
     /// RMS point-to-plane residual of the matched points at the last linearisation, m.
     pub residual_rms_m: f64,
+    /// Innovation χ² at the prior per matched row (0 when there was no update).
+    pub nis_per_row: f64,
     pub degeneracy: Option<Degeneracy>,
 }
 
@@ -146,6 +149,10 @@ fn chunk(
     let max_d2 = cfg.max_neighbour_distance_m * cfg.max_neighbour_distance_m;
     let mut nb = Neighbours::default();
     let mut s = Sums::zero();
+    // Huber's kernel as iteratively reweighted least squares: a row beyond c = k·σ counts
+    // with weight c/|h| (its cost grows linearly), so a few rows on dust, a mixed pixel or a
+    // passing vehicle cannot pull the pose as their squares would.
+    let huber = cfg.robust_kernel_k * cfg.point_noise_m;
     for (pt, plane) in points.iter().zip(planes.iter_mut()) {
         let q = r_m * pt.p + t_m;
         if search {
@@ -169,10 +176,15 @@ fn chunk(
             continue;
         }
         let row = pose_row(&map_r, &r_mt, &plane.normal, &pt.p);
+        let w = if huber > 0.0 && h.abs() > huber {
+            huber / h.abs()
+        } else {
+            1.0
+        };
         // r = z − h(x) with z = 0.
-        s.lambda += row * row.transpose();
-        s.eta -= row * h;
-        s.rr += h * h;
+        s.lambda += row * row.transpose() * w;
+        s.eta -= row * (h * w);
+        s.rr += h * h * w;
         s.rows += 1;
     }
     s

@@ -96,6 +96,13 @@ impl VoxelMap {
         }
     }
 
+    /// Forgets every point (a new local map); keeps the allocation.
+    pub fn clear(&mut self) {
+        self.voxels.clear();
+        self.evicted_at = None;
+        self.points = 0;
+    }
+
     pub fn is_empty(&self) -> bool {
         self.points == 0
     }
