@@ -297,6 +297,11 @@ impl LidarOdometry {
         })
     }
 
+    /// The local map (points in the map's frame).
+    pub fn map(&self) -> &VoxelMap {
+        &self.map
+    }
+
     pub fn counters(&self) -> &LidarCounters {
         &self.counters
     }

@@ -238,6 +238,11 @@ impl Estimator {
         (cfg.alignment.static_duration_s * cfg.imu.rate_hz * 1.2) as usize + 16
     }
 
+    /// The LiDAR's local map (points in the map's frame), if the LiDAR is on.
+    pub fn lidar_map(&self) -> Option<&crate::lidar::VoxelMap> {
+        self.lidar.as_ref().map(|l| l.map())
+    }
+
     pub fn counters(&self) -> Counters {
         let mut c = self.counters.clone();
         if let Phase::Navigating(n) = &self.phase {

@@ -497,8 +497,8 @@ impl Eskf {
                     Gate::Total(g) => g,
                     Gate::PerRow(g) => g * eq.rows as f64,
                 };
-                // (A NaN χ² is refused as well.)
-                if !(chi2 <= limit) {
+                // (A NaN χ² passes on to the health check below, which resets the filter.)
+                if chi2 > limit {
                     return UpdateOutcome::Rejected { chi2 };
                 }
             }
@@ -792,6 +792,29 @@ mod tests {
         assert_eq!((eskf.x, eskf.p), (x0, p0));
         assert_eq!(eskf.update(&mut Poison, 3, None), UpdateOutcome::Failed);
         assert_eq!((eskf.x, eskf.p), (x0, p0));
+    }
+
+    /// The per-row gate scales with the rows: the same χ² passes PerRow(χ²/4 + ε) and fails
+    /// PerRow(χ²/4 − ε) on the 4-row problem, and `restore` puts a refused result back.
+    #[test]
+    fn the_per_row_gate_scales_with_the_rows_and_restore_undoes_an_update() {
+        let (mut eskf, mut model) = random_problem(11);
+        let (x0, p0) = (eskf.x, eskf.p);
+        let UpdateOutcome::Accepted { chi2, .. } = eskf.update(&mut model, 5, None) else {
+            panic!("update refused")
+        };
+        eskf.restore(x0, p0);
+        assert_eq!((eskf.x, eskf.p), (x0, p0));
+        let per_row = chi2 / 4.0;
+        assert!(matches!(
+            eskf.update_gated(&mut model, 5, Gate::PerRow(per_row * 0.999)),
+            UpdateOutcome::Rejected { .. }
+        ));
+        assert_eq!((eskf.x, eskf.p), (x0, p0));
+        assert!(matches!(
+            eskf.update_gated(&mut model, 5, Gate::PerRow(per_row * 1.001)),
+            UpdateOutcome::Accepted { .. }
+        ));
     }
 
     /// Inflation scales p, θ, v and their cross terms only, and keeps P positive definite.

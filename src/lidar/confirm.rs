@@ -92,8 +92,9 @@ mod tests {
         assert!(!c.offer(&dust, 0));
         assert!(!c.offer(&wall, S / 2));
         assert!(c.offer(&(wall + Vector3::new(0.05, 0.0, 0.0)), S));
-        // The dust voxel was never seen again: purged, and a new return there starts over.
-        c.purge(2 * S + 1);
+        // The dust voxel was not seen again for over a second: purged (the wall's stays), and
+        // a new return there starts over.
+        c.purge(S + S / 2);
         assert_eq!(c.pending(), 1);
         assert!(!c.offer(&dust, 3 * S));
     }

@@ -115,6 +115,13 @@ impl VoxelMap {
         self.points
     }
 
+    /// Every point of the map (in no particular order).
+    pub fn points(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        self.voxels
+            .values()
+            .flat_map(|v| v.points[..v.len as usize].iter().map(|p| Vector3::from(*p)))
+    }
+
     /// Inserts a point in G; returns whether it was kept.
     pub fn insert(&mut self, p: &Vector3<f64>) -> bool {
         let q = [p.x, p.y, p.z];
