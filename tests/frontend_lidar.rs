@@ -140,20 +140,34 @@ fn clock_offset(dir: &Path) {
     );
 }
 
-/// Sweeps that arrive but do not fit (every point 1.5 m off for 4 s, as a LiDAR knocked on its
-/// mount): refused and counted, never inserted, DEGRADED raised while they last, the map
-/// started again after `reseed_after_s`, the pose finite throughout.
+/// Sweeps that arrive but do not fit (for 4 s the LiDAR returns points scattered through a
+/// 40 m box, as a failed or misconfigured sensor): refused and counted, never inserted,
+/// DEGRADED raised while they last, the map started again after `reseed_after_s`, the pose
+/// finite throughout and the LiDAR taken back after. (A LiDAR shifted by a translation is not
+/// such a test: in a straight roadway the registration finds the shift along a degenerate
+/// direction and projects it out.)
 fn refused_sweeps(dir: &Path) {
     let cfg = Config::load(&dir.join("config.toml")).unwrap();
     let clean = common::measurements(dir);
     let t0 = clean[0].time();
     let (from, to) = (t0 + 25_000_000_000, t0 + 29_000_000_000);
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut uniform = move |lo: f32, hi: f32| {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        lo + (hi - lo) * (seed >> 40) as f32 / (1u64 << 24) as f32
+    };
     let knocked: Vec<Measurement> = clean
         .into_iter()
         .map(|m| match m {
             Measurement::Lidar(mut scan) if scan.t >= from && scan.t < to => {
                 for p in &mut scan.points {
-                    p.x += 1.5;
+                    (p.x, p.y, p.z) = (
+                        uniform(-20.0, 20.0),
+                        uniform(-20.0, 20.0),
+                        uniform(-2.0, 5.0),
+                    );
                 }
                 Measurement::Lidar(scan)
             }
@@ -161,8 +175,12 @@ fn refused_sweeps(dir: &Path) {
         })
         .collect();
     let (c, poses) = run_on(&cfg, knocked);
-    println!("knocked LiDAR: {:?}", c.lidar);
-    assert!(c.lidar.refused.total() >= 15, "{:?}", c.lidar.refused);
+    println!("garbage LiDAR: {:?}", c.lidar);
+    assert!(
+        c.lidar.refused.too_few_planes >= 15,
+        "{:?}",
+        c.lidar.refused
+    );
     assert!(c.lidar.map_reseeds >= 1);
     assert_eq!(c.filter_resets, 0);
     let degraded = |a: i64, b: i64| {
@@ -177,6 +195,10 @@ fn refused_sweeps(dir: &Path) {
         poses
             .iter()
             .all(|p| p.pose.translation.vector.iter().all(|v| v.is_finite()))
+    );
+    assert!(
+        !degraded(to + 3_000_000_000, i64::MAX),
+        "the LiDAR was not taken back"
     );
 }
 

@@ -4,9 +4,11 @@
 //! voxel goes in only when a sweep at least `confirm_s` later has a point in it again. Static
 //! new geometry is seen sweep after sweep and is confirmed; a dust return is not seen twice; a
 //! moving body has left its voxels by then, so it leaves no ghost in the map and cannot pull
-//! later sweeps towards where it was. (A body standing still for longer than `confirm_s`
-//! becomes map, as it should; one that then drives off leaves its points until they are
-//! evicted.)
+//! later sweeps towards where it was. Not all of it: a face moving along itself (a vehicle's
+//! side) stays in the same voxels for its length / speed, and is confirmed when that is longer
+//! than `confirm_s` (tests/frontend_movers.rs counts it). A body standing still for longer than
+//! `confirm_s` becomes map, as it should; one that then drives off leaves its points until they
+//! are evicted (clearing the voxels its rays pass through would take them out; not done).
 
 use super::{voxel_coords, voxel_key};
 use nalgebra::Vector3;
