@@ -176,11 +176,7 @@ fn refused_sweeps(dir: &Path) {
         .collect();
     let (c, poses) = run_on(&cfg, knocked);
     println!("garbage LiDAR: {:?}", c.lidar);
-    assert!(
-        c.lidar.refused.too_few_planes >= 15,
-        "{:?}",
-        c.lidar.refused
-    );
+    assert!(c.lidar.refused.total() >= 15, "{:?}", c.lidar.refused);
     assert!(c.lidar.map_reseeds >= 1);
     assert_eq!(c.filter_resets, 0);
     let degraded = |a: i64, b: i64| {

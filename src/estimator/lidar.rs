@@ -8,7 +8,8 @@
 //! skipped — empty or all-invalid, stamped before the LiDAR's previous scan, too late for the
 //! filter. A registration is refused (counted by [`Refusal`], never inserted into the map, the
 //! filter carrying on on INS and wheels, DEGRADED once refusals last `timeout_s`) when too few
-//! points find a plane, when its innovation χ² per row is above `nis_gate_per_row`, or when it
+//! points find a plane, when its rows' mean squared residual at the prior is above
+//! `nis_gate_per_row` point-noise variances, or when it
 //! would move the pose more than the INS could have drifted; after `reseed_after_s` of refusals
 //! (a long outage, a map that no longer fits) the map starts again at the INS pose through the
 //! same path as the first sweep (`Eskf::start_map`: the map states and their correlations
@@ -16,7 +17,7 @@
 
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
 use crate::config::Config;
-use crate::filter::{Eskf, Gate, UpdateOutcome};
+use crate::filter::{Eskf, UpdateOutcome};
 use crate::ins::NavState;
 use crate::lidar::{
     Confirmer, Degeneracy, MIN_MATCHED, OdometryConfig, Plane, PointRejections, PointToPlane,
@@ -67,7 +68,8 @@ pub struct LidarCounters {
 pub enum Refusal {
     /// Fewer than `MIN_MATCHED` points found a plane.
     TooFewPlanes,
-    /// The innovation χ² per row was above `nis_gate_per_row`.
+    /// The matched rows' mean squared residual at the prior was above `nis_gate_per_row`
+    /// point-noise variances.
     Innovation,
     /// The registration moved the pose more than `max_correction_m` / `_deg`.
     Correction,
@@ -584,16 +586,18 @@ impl LidarOdometry {
         self.planes.resize(points.len(), Plane::default());
         let mut model =
             PointToPlane::new(points, &self.map, &self.cfg, &mut self.planes, self.threads);
-        let result = f.update_gated(
-            &mut model,
-            max_iter,
-            Gate::PerRow(self.cfg.nis_gate_per_row),
-        );
+        let result = f.update(&mut model, max_iter, None);
         *stats = model.stats;
         let rows = stats.matched.max(1) as f64;
         match result {
             UpdateOutcome::Accepted { chi2, .. } => {
                 stats.nis_per_row = chi2 / rows;
+                // The innovation gate on the raw residuals (the kernel's weights would hide a
+                // sweep whose every row is off by decimetres).
+                if stats.prior_residual_per_row > self.cfg.nis_gate_per_row {
+                    f.restore(x0, p0);
+                    return SweepOutcome::Refused(Refusal::Innovation);
+                }
                 let dp = (f.x.nav.p - x0.nav.p).norm();
                 let dth = so3::log(&(x0.nav.r.transpose() * f.x.nav.r)).norm();
                 if dp > self.cfg.max_correction_m

@@ -54,8 +54,9 @@ pub struct OdometryConfig {
     /// Huber's kernel on the point rows: a residual beyond this many `point_noise_m` is
     /// down-weighted (1.345: 95 % efficiency on Gaussian rows, Huber 1981); 0 = off.
     pub robust_kernel_k: f64,
-    /// A sweep whose innovation χ² at the prior exceeds this per point row is refused (its
-    /// rows do not fit the map as the noise model says: wrong association, a moved map).
+    /// A sweep whose matched rows' mean squared residual at the prior exceeds this many
+    /// `point_noise_m`² is refused (its rows do not fit the map as the noise model says).
+    /// Huber's weights are not applied here: they would hide a sweep off everywhere.
     pub nis_gate_per_row: f64,
     /// A registration that moves the pose by more than this from the INS prior is refused,
     /// m and degrees (no INS + wheels drifts that far over `timeout_s`).

@@ -47,8 +47,12 @@ pub struct RegistrationStats {
     pub iterations: u32,
     /// RMS point-to-plane residual of the matched points at the last linearisation, m.
     pub residual_rms_m: f64,
-    /// Innovation χ² at the prior per matched row (0 when there was no update).
+    /// Innovation χ² at the prior per matched row, Huber-weighted (0 when there was no update).
     pub nis_per_row: f64,
+    /// Mean squared residual of the matched rows at the prior, in `point_noise_m`² (what the
+    /// innovation gate tests: the prior's own share of the innovation is left out, small
+    /// beside the point noise once the LiDAR registers).
+    pub prior_residual_per_row: f64,
     pub degeneracy: Option<Degeneracy>,
 }
 
@@ -78,6 +82,8 @@ struct Sums {
     lambda: Matrix6<f64>,
     eta: Vector6<f64>,
     rr: f64,
+    /// Σ h² without the kernel's weights.
+    rr_raw: f64,
     rows: usize,
 }
 
@@ -87,6 +93,7 @@ impl Sums {
             lambda: Matrix6::zeros(),
             eta: Vector6::zeros(),
             rr: 0.0,
+            rr_raw: 0.0,
             rows: 0,
         }
     }
@@ -185,6 +192,7 @@ fn chunk(
         s.lambda += row * row.transpose() * w;
         s.eta -= row * (h * w);
         s.rr += h * h * w;
+        s.rr_raw += h * h;
         s.rows += 1;
     }
     s
@@ -241,6 +249,7 @@ impl MeasurementModel for PointToPlane<'_> {
             total.lambda += p.lambda;
             total.eta += p.eta;
             total.rr += p.rr;
+            total.rr_raw += p.rr_raw;
             total.rows += p.rows;
         }
         if search {
@@ -248,7 +257,11 @@ impl MeasurementModel for PointToPlane<'_> {
         }
         self.stats.iterations += 1;
         self.stats.matched = total.rows;
-        self.stats.residual_rms_m = (total.rr / total.rows.max(1) as f64).sqrt();
+        let mean_square = total.rr_raw / total.rows.max(1) as f64;
+        self.stats.residual_rms_m = mean_square.sqrt();
+        if self.stats.iterations == 1 {
+            self.stats.prior_residual_per_row = mean_square / self.cfg.point_noise_m.powi(2);
+        }
         if total.rows < MIN_MATCHED {
             self.stats.degeneracy = None;
             return false;
