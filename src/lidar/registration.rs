@@ -14,7 +14,8 @@
 //! again after a step that converged; in between, the stored planes are re-linearised at the new
 //! iterate. The update stops after a second converged step (or at `max_iteration`).
 //! Per-point outliers are dropped by FAST-LIO2's test 1 − 0.9 |h| / √|p| > 0.9 (a residual may
-//! grow with the square root of the range). The weak directions of the summed information
+//! grow with the square root of the range), and the rows left are weighted by Huber's kernel
+//! (`robust_kernel_k`). The weak directions of the summed information
 //! are projected out ([`super::degeneracy`]).
 //!
 //! The point loop runs in fixed chunks whose partial sums are added in chunk order, so the
@@ -46,6 +47,12 @@ pub struct RegistrationStats {
     pub iterations: u32,
     /// RMS point-to-plane residual of the matched points at the last linearisation, m.
     pub residual_rms_m: f64,
+    /// Innovation χ² at the prior per matched row, Huber-weighted (0 when there was no update).
+    pub nis_per_row: f64,
+    /// Mean squared residual of the matched rows at the prior, in `point_noise_m`² (what the
+    /// innovation gate tests: the prior's own share of the innovation is left out, small
+    /// beside the point noise once the LiDAR registers).
+    pub prior_residual_per_row: f64,
     pub degeneracy: Option<Degeneracy>,
 }
 
@@ -75,6 +82,8 @@ struct Sums {
     lambda: Matrix6<f64>,
     eta: Vector6<f64>,
     rr: f64,
+    /// Σ h² without the kernel's weights.
+    rr_raw: f64,
     rows: usize,
 }
 
@@ -84,6 +93,7 @@ impl Sums {
             lambda: Matrix6::zeros(),
             eta: Vector6::zeros(),
             rr: 0.0,
+            rr_raw: 0.0,
             rows: 0,
         }
     }
@@ -146,6 +156,10 @@ fn chunk(
     let max_d2 = cfg.max_neighbour_distance_m * cfg.max_neighbour_distance_m;
     let mut nb = Neighbours::default();
     let mut s = Sums::zero();
+    // Huber's kernel as iteratively reweighted least squares: a row beyond c = k·σ counts
+    // with weight c/|h| (its cost grows linearly), so a few rows on dust, a mixed pixel or a
+    // passing vehicle cannot pull the pose as their squares would.
+    let huber = cfg.robust_kernel_k * cfg.point_noise_m;
     for (pt, plane) in points.iter().zip(planes.iter_mut()) {
         let q = r_m * pt.p + t_m;
         if search {
@@ -169,10 +183,16 @@ fn chunk(
             continue;
         }
         let row = pose_row(&map_r, &r_mt, &plane.normal, &pt.p);
+        let w = if huber > 0.0 && h.abs() > huber {
+            huber / h.abs()
+        } else {
+            1.0
+        };
         // r = z − h(x) with z = 0.
-        s.lambda += row * row.transpose();
-        s.eta -= row * h;
-        s.rr += h * h;
+        s.lambda += row * row.transpose() * w;
+        s.eta -= row * (h * w);
+        s.rr += h * h * w;
+        s.rr_raw += h * h;
         s.rows += 1;
     }
     s
@@ -229,6 +249,7 @@ impl MeasurementModel for PointToPlane<'_> {
             total.lambda += p.lambda;
             total.eta += p.eta;
             total.rr += p.rr;
+            total.rr_raw += p.rr_raw;
             total.rows += p.rows;
         }
         if search {
@@ -236,7 +257,11 @@ impl MeasurementModel for PointToPlane<'_> {
         }
         self.stats.iterations += 1;
         self.stats.matched = total.rows;
-        self.stats.residual_rms_m = (total.rr / total.rows.max(1) as f64).sqrt();
+        let mean_square = total.rr_raw / total.rows.max(1) as f64;
+        self.stats.residual_rms_m = mean_square.sqrt();
+        if self.stats.iterations == 1 {
+            self.stats.prior_residual_per_row = mean_square / self.cfg.point_noise_m.powi(2);
+        }
         if total.rows < MIN_MATCHED {
             self.stats.degeneracy = None;
             return false;

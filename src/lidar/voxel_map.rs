@@ -96,6 +96,13 @@ impl VoxelMap {
         }
     }
 
+    /// Forgets every point (a new local map); keeps the allocation.
+    pub fn clear(&mut self) {
+        self.voxels.clear();
+        self.evicted_at = None;
+        self.points = 0;
+    }
+
     pub fn is_empty(&self) -> bool {
         self.points == 0
     }
@@ -106,6 +113,13 @@ impl VoxelMap {
 
     pub fn point_count(&self) -> usize {
         self.points
+    }
+
+    /// Every point of the map (in no particular order).
+    pub fn points(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        self.voxels
+            .values()
+            .flat_map(|v| v.points[..v.len as usize].iter().map(|p| Vector3::from(*p)))
     }
 
     /// Inserts a point in G; returns whether it was kept.
