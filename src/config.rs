@@ -46,6 +46,9 @@ pub struct Config {
     /// `minenav run`: what it publishes where.
     #[serde(default, skip_serializing)]
     pub daemon: DaemonConfig,
+    /// The global map: resolution and the files a replay writes.
+    #[serde(default, skip_serializing)]
+    pub map: crate::map::MapConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -714,6 +717,17 @@ impl Config {
             (-1..=2).contains(&self.gnss.min_status),
             vec![Key("gnss"), Key("min_status")],
             "must be −1, 0, 1 or 2".into(),
+        );
+        let m = &self.map;
+        check(
+            m.voxel_m.is_finite() && (0.01..=10.0).contains(&m.voxel_m),
+            vec![Key("map"), Key("voxel_m")],
+            format!("{} m is outside 0.01…10 m", m.voxel_m),
+        );
+        check(
+            (64..=16_384).contains(&m.picture_px),
+            vec![Key("map"), Key("picture_px")],
+            format!("{} px is outside 64…16384 px", m.picture_px),
         );
         let lo = &self.lidar_odometry;
         for (k, v) in [

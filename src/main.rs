@@ -1,4 +1,4 @@
-//! The `minenav` command line: simulate, replay, evaluate, decode, solve pose graphs.
+//! The `minenav` command line: simulate, replay, evaluate, decode, solve pose graphs, maps.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -32,6 +32,8 @@ enum Command {
     Run(minenav::run::RunArgs),
     /// Check a configuration file: every error with its key and line.
     CheckConfig(minenav::run::CheckConfigArgs),
+    /// The global map of a replay: `map info OUT`, `map export OUT -o DIR`.
+    Map(minenav::map_cmd::MapArgs),
 }
 
 /// Arguments of `minenav decode`.
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
         Command::Graph(args) => minenav::graph_cmd::run(&args),
         Command::Run(args) => minenav::run::run(&args),
         Command::CheckConfig(args) => minenav::run::check_config(&args),
+        Command::Map(args) => minenav::map_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,12 +9,16 @@
 //! - `degeneracy.jsonl`: one line per LiDAR sweep (points, planes matched, iterations, residual,
 //!   the normalised eigenvalues of the LiDAR information and its weak directions);
 //! - `timing.json`: median / p99 / count of the per-sweep time, whole and by stage, ms;
-//! - `summary.json`: counters of every rejection, where the start position came from.
+//! - `summary.json`: counters of every rejection, where the start position came from;
+//! - the global map (`[map] formats`): `map.pcd`, `map.las`, `map.ply`, `trajectory.geojson`,
+//!   `targets.geojson`, `map.png`, `map.svg`, and its inputs `keyframes.ply`,
+//!   `keyframe_poses.tum`, `map.json` (for `minenav map`); see `map_files`.
 
 use crate::config::Config;
 use crate::estimator::lidar::ScanReport;
 use crate::estimator::{Estimator, Keyframe, PoseEstimate, ScanTiming};
 use crate::eval::TumWriter;
+use crate::map::KeyframeCloud;
 use crate::log::LogReader;
 use crate::merge::ReorderBuffer;
 use anyhow::{Context, Result};
@@ -71,9 +75,12 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let keyframes = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
     {
         let keyframes = keyframes.clone();
+        // The map's clouds (compact, in I) only when a map is to be written.
+        let keep_clouds = !cfg.map.formats.is_empty();
         estimator.set_keyframe_sink(Box::new(move |k: Keyframe| {
+            let cloud = keep_clouds.then(|| KeyframeCloud::new(k.t, &k.points, &k.intensities));
             if let Ok(mut v) = keyframes.lock() {
-                v.push((k.t, k.t_odom_body));
+                v.push((k.t, k.t_odom_body, cloud));
             }
         }));
     }
@@ -129,12 +136,34 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     frontend.finish()?;
     let reports = estimator.take_scan_reports();
     write_scan_reports(&args.output, &reports)?;
-    let keyframes = keyframes.lock().map(|v| v.clone()).unwrap_or_default();
+    let keyframes = keyframes
+        .lock()
+        .map(|mut v| std::mem::take(&mut *v))
+        .unwrap_or_default();
     let mut kf = TumWriter::create(args.output.join("keyframes.tum"))?;
-    for (t, pose) in &keyframes {
+    for (t, pose, _) in &keyframes {
         kf.write(*t, pose)?;
     }
     kf.finish()?;
+    // The global map, under the frontend's keyframe poses (the best this replay has).
+    let (mut clouds, mut poses, mut map_points_dropped) = (Vec::new(), Vec::new(), 0);
+    for (_, pose, cloud) in keyframes {
+        if let Some((cloud, dropped)) = cloud {
+            clouds.push(cloud);
+            poses.push(pose);
+            map_points_dropped += dropped;
+        }
+    }
+    let targets = crate::map_files::surveyed_targets(&cfg);
+    let map = crate::map_files::write_run(
+        &args.output,
+        clouds,
+        &poses,
+        &targets,
+        &cfg.origin_geodetic(),
+        &cfg.map,
+    )?;
+    memory.sample_now();
     let counters = estimator.counters();
     let stats = messages.stats();
     let report = serde_json::json!({
@@ -146,6 +175,15 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "topics": stats.topics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"decoded": v.decoded, "failed": v.failed, "skipped": v.skipped}))).collect::<serde_json::Map<_, _>>(),
         "disabled": args.disable,
         "memory": memory.report(),
+        "map": {
+            "points": map.summary.as_ref().map_or(0, |m| m.points),
+            "keyframes": map.summary.as_ref().map_or(0, |m| m.keyframes),
+            "points_dropped_out_of_range": map_points_dropped,
+            "build_s": map.build_s,
+            "write_s": map.write_s,
+            "heap_mb": map.map_mb,
+            "files": map.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+        },
     });
     let path = args.output.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
@@ -163,6 +201,19 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         counters.lidar.sweeps_degenerate,
         counters.filter_resets
     );
+    if let Some(m) = &map.summary {
+        eprintln!(
+            "replay: map {} points from {} keyframes ({:.2} s to build) → {}",
+            m.points,
+            m.keyframes,
+            map.build_s,
+            map.files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     Ok(())
 }
 
@@ -224,6 +275,14 @@ impl MemoryTrace {
         self.next_t = Some(t + 10_000_000_000);
         if let Some(mb) = anon_rss_mb() {
             self.samples.push(((t - first) as f64 * 1e-9, mb));
+        }
+    }
+
+    /// A sample now, whatever the log time (after the map is built).
+    fn sample_now(&mut self) {
+        if let Some(mb) = anon_rss_mb() {
+            let t = self.samples.last().map_or(0.0, |s| s.0);
+            self.samples.push((t, mb));
         }
     }
 

@@ -67,6 +67,7 @@ fn scan_from(world: &[Vector3<f64>], p: &Vector3<f64>, r: &Matrix3<f64>) -> Vec<
         .map(|w| SweepPoint {
             p: r.transpose() * (w - p),
             t: 0,
+            intensity: 0.0,
         })
         .collect()
 }

@@ -80,6 +80,20 @@ fn every_variant_loads_and_changes_only_its_own_fields() {
             "roadway-500m-1024",
             &["sensors.lidars[0].columns", "sensors.lidars[1].columns"],
         ),
+        (
+            "roadway-500m-demo",
+            &[
+                "sensors.lidars[0].model",
+                "sensors.lidars[1].body_box.max_m",
+                "sensors.lidars[1].body_box.min_m",
+                "sensors.lidars[1].columns",
+                "sensors.lidars[1].model",
+                "sensors.lidars[1].name",
+                "sensors.lidars[1].rate_hz",
+                "sensors.lidars[1].rpy_deg",
+                "sensors.lidars[1].translation_m",
+            ],
+        ),
     ];
     let reference = Scenario::load("roadway-500m").unwrap();
     for (name, expected) in cases {

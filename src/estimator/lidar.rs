@@ -104,6 +104,8 @@ pub struct Keyframe {
     pub covariance: Matrix6<f64>,
     /// The sweep's points after deskewing and downsampling, in I at `t`, m.
     pub points: Vec<[f32; 3]>,
+    /// Each point's intensity as its LiDAR reported it (same length and order as `points`).
+    pub intensities: Vec<f32>,
 }
 
 struct OpenSweep {
@@ -466,6 +468,7 @@ impl LidarOdometry {
                     .iter()
                     .map(|q| [q.p.x as f32, q.p.y as f32, q.p.z as f32])
                     .collect(),
+                intensities: points.iter().map(|q| q.intensity).collect(),
             });
         }
     }

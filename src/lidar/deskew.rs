@@ -226,13 +226,18 @@ mod tests {
         let mut pts = vec![SweepPoint {
             p: seen,
             t: (t_from * 1e9) as i64,
+            intensity: 0.0,
         }];
         let mut rej = PointRejections::default();
         h.deskew((t_to * 1e9) as i64, &mut pts, &mut rej);
         let expect = b.r.transpose() * (world - b.p);
         assert!((pts[0].p - expect).norm() < 2e-4);
         // Outside the history: removed and counted.
-        let mut pts = vec![SweepPoint { p: seen, t: -5 }];
+        let mut pts = vec![SweepPoint {
+            p: seen,
+            t: -5,
+            intensity: 0.0,
+        }];
         h.deskew((t_to * 1e9) as i64, &mut pts, &mut rej);
         assert!(pts.is_empty());
         assert_eq!(rej.outside_history, 1);

@@ -22,6 +22,9 @@ pub struct SweepPoint {
     pub p: Vector3<f64>,
     /// Measurement time, ns since the epoch.
     pub t: TimeNs,
+    /// The LiDAR's intensity (reflectivity) as the PointCloud2 carries it: unused by the
+    /// odometry, carried to the keyframes for the global map.
+    pub intensity: f32,
 }
 
 /// Points that the filters took out, by reason.
@@ -96,6 +99,7 @@ impl Preprocessor {
                 y,
                 z,
                 t_offset_ns,
+                intensity,
                 ..
             } = *q;
             if !(x.is_finite() && y.is_finite() && z.is_finite()) {
@@ -133,6 +137,7 @@ impl Preprocessor {
             out.push(SweepPoint {
                 p: p.cast(),
                 t: time,
+                intensity,
             });
         }
         latest

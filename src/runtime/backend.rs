@@ -100,6 +100,7 @@ mod tests {
             t_odom_body: Isometry3::identity(),
             covariance: nalgebra::Matrix6::identity(),
             points: vec![[1.0, 2.0, 3.0]],
+            intensities: vec![10.0],
         };
         // Through the estimator's sink, as the estimator thread does.
         let mut sink = q.sink();

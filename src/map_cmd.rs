@@ -1,0 +1,149 @@
+//! `minenav map info OUT` and `minenav map export OUT -o DIR [--format …] [--voxel M]
+//! [--frame enu|wgs84]`: the map of a replay's output directory, rebuilt from the inputs the
+//! replay kept there (`map_files::MapInputs`), without the log.
+
+use crate::earth::EnuFrame;
+use crate::map::{GlobalMap, MapFormat, MapSummary};
+use crate::map_files::{self, Frame, MapInputs, MapScene};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct MapArgs {
+    #[command(subcommand)]
+    pub command: MapCommand,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum MapCommand {
+    /// Extent, points, keyframes, targets, length driven and time span of a run's map.
+    Info {
+        /// A `minenav replay` output directory.
+        run: PathBuf,
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Writes a run's map as PCD, LAS, PLY, GeoJSON, PNG or SVG.
+    Export {
+        /// A `minenav replay` output directory.
+        run: PathBuf,
+        /// Directory the files go into.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Comma-separated: pcd, las, laz, ply, geojson, png, svg (default: the replay's set
+        /// without laz).
+        #[arg(long, value_delimiter = ',', value_parser = MapFormat::parse)]
+        format: Vec<MapFormat>,
+        /// Voxel edge, m (default: the run's `[map] voxel_m`).
+        #[arg(long)]
+        voxel: Option<f64>,
+        /// Coordinates of the LAS file: enu (G, m) or wgs84 (lon°, lat°, h m).
+        #[arg(long, value_enum, default_value = "enu")]
+        frame: Frame,
+        /// Longest side of the picture, px.
+        #[arg(long, default_value_t = 2000)]
+        picture_px: u32,
+    },
+}
+
+pub fn run(args: &MapArgs) -> Result<()> {
+    match &args.command {
+        MapCommand::Info { run, json } => info(run, *json),
+        MapCommand::Export {
+            run,
+            output,
+            format,
+            voxel,
+            frame,
+            picture_px,
+        } => export(run, output, format, *voxel, *frame, *picture_px),
+    }
+}
+
+fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(MapInputs, GlobalMap, Vec<(i64, nalgebra::Isometry3<f64>)>, f64)> {
+    let (inputs, clouds, poses, trajectory) = MapInputs::load(run)?;
+    let voxel = voxel.unwrap_or(inputs.voxel_m);
+    let started = Instant::now();
+    let map = GlobalMap::build(clouds, &poses, voxel)
+        .with_context(|| format!("cannot build the map of {}", run.display()))?;
+    Ok((inputs, map, trajectory, started.elapsed().as_secs_f64()))
+}
+
+fn info(run: &std::path::Path, json: bool) -> Result<()> {
+    let (inputs, map, trajectory, build_s) = load(run, None)?;
+    let s = MapSummary::new(&map, &trajectory, &inputs.targets);
+    if json {
+        let mut v = serde_json::to_value(&s)?;
+        v["build_s"] = build_s.into();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("map of {}", run.display());
+    println!(
+        "  points      {} (voxel {} m, built in {:.2} s)",
+        s.points, s.voxel_m, build_s
+    );
+    println!("  keyframes   {}", s.keyframes);
+    if let (Some(lo), Some(hi)) = (s.extent_min_m, s.extent_max_m) {
+        println!(
+            "  extent (G)  x {:.2} … {:.2} m, y {:.2} … {:.2} m, z {:.2} … {:.2} m ({:.1} × {:.1} × {:.1} m)",
+            lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+        );
+    }
+    println!(
+        "  origin      {:.7}° N, {:.7}° E, {:.2} m (WGS-84; G = ENU there)",
+        inputs.origin.lat_deg(),
+        inputs.origin.lon_deg(),
+        inputs.origin.h
+    );
+    println!(
+        "  targets     {} surveyed, {} estimated",
+        s.targets_surveyed, s.targets_estimated
+    );
+    println!("  driven      {:.1} m", s.length_driven_m);
+    if let Some([a, b]) = s.time_span_s {
+        println!("  time        {a:.3} … {b:.3} s since the epoch ({:.1} s)", b - a);
+    }
+    Ok(())
+}
+
+fn export(
+    run: &std::path::Path,
+    output: &std::path::Path,
+    formats: &[MapFormat],
+    voxel: Option<f64>,
+    frame: Frame,
+    picture_px: u32,
+) -> Result<()> {
+    anyhow::ensure!(
+        (64..=16_384).contains(&picture_px),
+        "--picture-px {picture_px}: must be in 64…16384"
+    );
+    let (inputs, map, trajectory, build_s) = load(run, voxel)?;
+    let formats: Vec<MapFormat> = if formats.is_empty() {
+        crate::map::MapConfig::default().formats
+    } else {
+        formats.to_vec()
+    };
+    let enu = EnuFrame::new(inputs.origin);
+    let scene = MapScene {
+        map: &map,
+        trajectory: &trajectory,
+        targets: &inputs.targets,
+        enu: &enu,
+    };
+    let written = map_files::write_files(output, &scene, &formats, frame, picture_px)?;
+    eprintln!(
+        "map: {} points (voxel {} m) built in {:.2} s, written in {:.2} s",
+        map.points().len(),
+        map.voxel_m(),
+        build_s,
+        written.write_s
+    );
+    for f in &written.files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
