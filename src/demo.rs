@@ -96,7 +96,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     )
     .with_context(|| format!("cannot write {}", json.display()))?;
     let eval_s = clock.elapsed().as_secs_f64();
-    let log_mb = std::fs::metadata(sim_dir.join("sensors.mcap")).map_or(0.0, |m| m.len() as f64 / 1e6);
+    let log_mb =
+        std::fs::metadata(sim_dir.join("sensors.mcap")).map_or(0.0, |m| m.len() as f64 / 1e6);
     let timing = serde_json::json!({
         "simulate_s": sim_s, "replay_and_map_s": replay_s, "evaluate_s": eval_s,
         "log_mb": log_mb,

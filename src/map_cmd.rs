@@ -62,7 +62,15 @@ pub fn run(args: &MapArgs) -> Result<()> {
     }
 }
 
-fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(MapInputs, GlobalMap, Vec<(i64, nalgebra::Isometry3<f64>)>, f64)> {
+fn load(
+    run: &std::path::Path,
+    voxel: Option<f64>,
+) -> Result<(
+    MapInputs,
+    GlobalMap,
+    Vec<(i64, nalgebra::Isometry3<f64>)>,
+    f64,
+)> {
     let (inputs, clouds, poses, trajectory) = MapInputs::load(run)?;
     let voxel = voxel.unwrap_or(inputs.voxel_m);
     let started = Instant::now();
@@ -89,7 +97,15 @@ fn info(run: &std::path::Path, json: bool) -> Result<()> {
     if let (Some(lo), Some(hi)) = (s.extent_min_m, s.extent_max_m) {
         println!(
             "  extent (G)  x {:.2} … {:.2} m, y {:.2} … {:.2} m, z {:.2} … {:.2} m ({:.1} × {:.1} × {:.1} m)",
-            lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+            lo[0],
+            hi[0],
+            lo[1],
+            hi[1],
+            lo[2],
+            hi[2],
+            hi[0] - lo[0],
+            hi[1] - lo[1],
+            hi[2] - lo[2]
         );
     }
     println!(
@@ -104,7 +120,10 @@ fn info(run: &std::path::Path, json: bool) -> Result<()> {
     );
     println!("  driven      {:.1} m", s.length_driven_m);
     if let Some([a, b]) = s.time_span_s {
-        println!("  time        {a:.3} … {b:.3} s since the epoch ({:.1} s)", b - a);
+        println!(
+            "  time        {a:.3} … {b:.3} s since the epoch ({:.1} s)",
+            b - a
+        );
     }
     Ok(())
 }

@@ -18,8 +18,8 @@ use crate::config::Config;
 use crate::estimator::lidar::ScanReport;
 use crate::estimator::{Estimator, Keyframe, PoseEstimate, ScanTiming};
 use crate::eval::TumWriter;
-use crate::map::KeyframeCloud;
 use crate::log::LogReader;
+use crate::map::KeyframeCloud;
 use crate::merge::ReorderBuffer;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -146,11 +146,11 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     }
     kf.finish()?;
     // The global map, under the frontend's keyframe poses (the best this replay has).
-    let (mut clouds, mut poses, mut map_points_dropped) = (Vec::new(), Vec::new(), 0);
+    let (mut clouds, mut kf_poses, mut map_points_dropped) = (Vec::new(), Vec::new(), 0);
     for (_, pose, cloud) in keyframes {
         if let Some((cloud, dropped)) = cloud {
             clouds.push(cloud);
-            poses.push(pose);
+            kf_poses.push(pose);
             map_points_dropped += dropped;
         }
     }
@@ -158,7 +158,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let map = crate::map_files::write_run(
         &args.output,
         clouds,
-        &poses,
+        &kf_poses,
         &targets,
         &cfg.origin_geodetic(),
         &cfg.map,

@@ -97,7 +97,10 @@ fn every_format_is_written_and_the_kept_inputs_rebuild_the_same_map() {
     // PCD: a binary PCD 0.7 header with the fields in order.
     let pcd = std::fs::read(dir.path().join("map.pcd")).unwrap();
     let head = String::from_utf8_lossy(&pcd[..300]);
-    assert!(head.contains("FIELDS x y z intensity keyframe time"), "{head}");
+    assert!(
+        head.contains("FIELDS x y z intensity keyframe time"),
+        "{head}"
+    );
     assert!(head.contains(&format!("POINTS {}", reference.points().len())));
     assert!(head.contains("DATA binary"));
 

@@ -49,12 +49,17 @@ impl KeyframeCloud {
         let mut dropped = 0;
         for (k, p) in points.iter().enumerate() {
             let q = p.map(|v| (f64::from(v) * inv).round());
-            if !q.iter().all(|v| v.is_finite() && v.abs() <= f64::from(i16::MAX)) {
+            if !q
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= f64::from(i16::MAX))
+            {
                 dropped += 1;
                 continue;
             }
             cloud.points.push(q.map(|v| v as i16));
-            cloud.intensities.push(intensities.get(k).copied().unwrap_or(0.0));
+            cloud
+                .intensities
+                .push(intensities.get(k).copied().unwrap_or(0.0));
         }
         (cloud, dropped)
     }
@@ -284,7 +289,10 @@ impl GlobalMap {
 
     /// Bytes of heap the map holds (kept clouds and merged points).
     pub fn heap_bytes(&self) -> usize {
-        self.keyframes.iter().map(KeyframeCloud::heap_bytes).sum::<usize>()
+        self.keyframes
+            .iter()
+            .map(KeyframeCloud::heap_bytes)
+            .sum::<usize>()
             + self.keyframes.capacity() * std::mem::size_of::<KeyframeCloud>()
             + self.poses.capacity() * std::mem::size_of::<Isometry3<f64>>()
             + self.points.capacity() * std::mem::size_of::<MapPoint>()

@@ -140,13 +140,22 @@ impl Picture {
     fn rasterise(&mut self, map: &GlobalMap) {
         let (w, h) = (self.width as usize, self.height as usize);
         let mut top = vec![f32::NEG_INFINITY; w * h];
+        // A point covers its voxel's footprint (at least a pixel), so that a surface reads as a
+        // surface when a voxel is wider than a pixel.
+        let side = (map.voxel_m() * self.scale).round().max(1.0) as usize;
         for q in map.points() {
             let (c, r) = self.to_px(f64::from(q.p[0]), f64::from(q.p[1]));
-            if c < 0.0 || r < 0.0 || c >= w as f64 || r >= h as f64 {
-                continue;
+            let (c0, r0) = (c - side as f64 / 2.0, r - side as f64 / 2.0);
+            for dr in 0..side {
+                for dc in 0..side {
+                    let (x, y) = (c0 + dc as f64, r0 + dr as f64);
+                    if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+                        continue;
+                    }
+                    let i = y as usize * w + x as usize;
+                    top[i] = top[i].max(q.p[2]);
+                }
             }
-            let i = r as usize * w + c as usize;
-            top[i] = top[i].max(q.p[2]);
         }
         let mut heights: Vec<f32> = top.iter().copied().filter(|z| z.is_finite()).collect();
         heights.sort_unstable_by(f32::total_cmp);
@@ -160,7 +169,10 @@ impl Picture {
         let span = (z1 - z0).max(1e-3);
         self.map_rgb = top
             .iter()
-            .map(|&z| z.is_finite().then(|| height_colour((f64::from(z) - z0) / span)))
+            .map(|&z| {
+                z.is_finite()
+                    .then(|| height_colour((f64::from(z) - z0) / span))
+            })
             .collect();
     }
 }

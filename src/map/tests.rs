@@ -47,14 +47,22 @@ fn one_point_per_voxel_the_nearest_to_its_centre_whatever_the_order() {
 
 #[test]
 fn rebuild_moves_the_points_with_new_poses_and_refuses_a_wrong_count() {
-    let kf = vec![cloud(1, &[[1.0, 0.0, 0.0]], 0.0), cloud(2, &[[1.0, 0.0, 0.0]], 0.0)];
+    let kf = vec![
+        cloud(1, &[[1.0, 0.0, 0.0]], 0.0),
+        cloud(2, &[[1.0, 0.0, 0.0]], 0.0),
+    ];
     let mut map = GlobalMap::build(kf, &[pose(0.0, 0.0, 0.0), pose(5.0, 0.0, 0.0)], 0.1).unwrap();
     let x: Vec<f32> = map.points().iter().map(|q| q.p[0]).collect();
     assert_eq!(x.len(), 2);
     assert!(x.iter().any(|&v| (v - 6.0).abs() < 1e-5));
     // A loop closure moves keyframe 1 by 3 m north.
-    map.rebuild(&[pose(0.0, 0.0, 0.0), pose(5.0, 3.0, 0.0)]).unwrap();
-    assert!(map.points().iter().any(|q| (q.p[0] - 6.0).abs() < 1e-5 && (q.p[1] - 3.0).abs() < 1e-5));
+    map.rebuild(&[pose(0.0, 0.0, 0.0), pose(5.0, 3.0, 0.0)])
+        .unwrap();
+    assert!(
+        map.points()
+            .iter()
+            .any(|q| (q.p[0] - 6.0).abs() < 1e-5 && (q.p[1] - 3.0).abs() < 1e-5)
+    );
     assert_eq!(
         map.rebuild(&[pose(0.0, 0.0, 0.0)]),
         Err(MapError::PoseCount {
@@ -64,7 +72,10 @@ fn rebuild_moves_the_points_with_new_poses_and_refuses_a_wrong_count() {
     );
     let mut bad = pose(0.0, 0.0, 0.0);
     bad.translation.x = f64::NAN;
-    assert_eq!(map.rebuild(&[pose(0.0, 0.0, 0.0), bad]), Err(MapError::BadPose(1)));
+    assert_eq!(
+        map.rebuild(&[pose(0.0, 0.0, 0.0), bad]),
+        Err(MapError::BadPose(1))
+    );
     assert!(matches!(
         GlobalMap::build(vec![], &[], 0.0),
         Err(MapError::BadVoxel(_))
@@ -75,7 +86,11 @@ fn rebuild_moves_the_points_with_new_poses_and_refuses_a_wrong_count() {
 fn keyframe_clouds_keep_centimetres_and_drop_what_they_cannot_hold() {
     let (c, dropped) = KeyframeCloud::new(
         0,
-        &[[1.234, -5.678, 0.004], [400.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0]],
+        &[
+            [1.234, -5.678, 0.004],
+            [400.0, 0.0, 0.0],
+            [f32::NAN, 0.0, 0.0],
+        ],
         &[1.0, 2.0, 3.0],
     );
     assert_eq!((c.len(), dropped), (1, 2));

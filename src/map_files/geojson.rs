@@ -21,11 +21,7 @@ const VERTEX_SPACING_M: f64 = 0.25;
 fn position(enu: &EnuFrame, p: &Vector3<f64>) -> Position {
     let g = enu.to_geodetic(p);
     let r = |v: f64, d: f64| (v * d).round() / d;
-    Position::from(vec![
-        r(g.lon_deg(), 1e8),
-        r(g.lat_deg(), 1e8),
-        r(g.h, 1e3),
-    ])
+    Position::from(vec![r(g.lon_deg(), 1e8), r(g.lat_deg(), 1e8), r(g.h, 1e3)])
 }
 
 fn feature(value: GeometryValue, props: serde_json::Value) -> Feature {

@@ -113,11 +113,7 @@ pub fn write(path: &Path, scene: &MapScene, frame: Frame) -> Result<PathBuf> {
     let mut w = Writer::new(super::create(path)?, header).with_context(ctx)?;
     for q in map.points() {
         let (x, y, z) = match frame {
-            Frame::Enu => (
-                f64::from(q.p[0]),
-                f64::from(q.p[1]),
-                f64::from(q.p[2]),
-            ),
+            Frame::Enu => (f64::from(q.p[0]), f64::from(q.p[1]), f64::from(q.p[2])),
             Frame::Wgs84 => {
                 let g = scene.enu.to_geodetic(&Vector3::new(
                     f64::from(q.p[0]),

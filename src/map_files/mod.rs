@@ -163,7 +163,7 @@ pub fn surveyed_targets(cfg: &crate::config::Config) -> Vec<MapTarget> {
 
 /// Creates `path` for writing, buffered, with an error naming it.
 fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>> {
-    let f = std::fs::File::create(path)
-        .with_context(|| format!("cannot create {}", path.display()))?;
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     Ok(std::io::BufWriter::with_capacity(1 << 20, f))
 }

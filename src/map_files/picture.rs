@@ -38,7 +38,10 @@ impl OriginDimensions for Canvas {
 impl DrawTarget for Canvas {
     type Color = Rgb888;
     type Error = Infallible;
-    fn draw_iter<I: IntoIterator<Item = Pixel<Rgb888>>>(&mut self, pixels: I) -> Result<(), Infallible> {
+    fn draw_iter<I: IntoIterator<Item = Pixel<Rgb888>>>(
+        &mut self,
+        pixels: I,
+    ) -> Result<(), Infallible> {
         for Pixel(p, c) in pixels {
             if p.x >= 0 && p.y >= 0 && (p.x as u32) < self.w && (p.y as u32) < self.h {
                 let i = (p.y as usize * self.w as usize + p.x as usize) * 3;
@@ -60,6 +63,12 @@ pub fn length_label(m: f64) -> String {
     } else {
         format!("{m} m")
     }
+}
+
+/// A height to 0.1 m, without a "-0.0".
+fn height_label(z: f64) -> String {
+    let s = format!("{z:.1}");
+    if s == "-0.0" { "0.0".into() } else { s }
 }
 
 fn encode_png(w: u32, h: u32, data: &[u8], colour: png::ColorType) -> Result<Vec<u8>> {
@@ -107,8 +116,15 @@ pub fn write_png(path: &Path, pic: &Picture) -> Result<PathBuf> {
         } else {
             PrimitiveStyle::with_fill(TARGET)
         };
-        let _ = Circle::with_center(pt(p), 14).into_styled(style).draw(&mut c);
-        text(&format!("T{id}"), (p.0 + 11.0, p.1 - 11.0), Alignment::Left, &mut c);
+        let _ = Circle::with_center(pt(p), 14)
+            .into_styled(style)
+            .draw(&mut c);
+        text(
+            &format!("T{id}"),
+            (p.0 + 11.0, p.1 - 11.0),
+            Alignment::Left,
+            &mut c,
+        );
     }
     // Scale bar: a black bar with end ticks, its length above.
     let ((x0, y0), len, metres) = pic.scale_bar;
@@ -120,12 +136,21 @@ pub fn write_png(path: &Path, pic: &Picture) -> Result<PathBuf> {
             .into_styled(PrimitiveStyle::with_stroke(INK, 2))
             .draw(&mut c);
     }
-    text(&length_label(metres), (x0 + len / 2.0, y0 - 18.0), Alignment::Center, &mut c);
+    text(
+        &length_label(metres),
+        (x0 + len / 2.0, y0 - 18.0),
+        Alignment::Center,
+        &mut c,
+    );
     // North arrow: G's +y is north at the origin.
     let ((ax, ay), alen) = pic.north_arrow;
-    let _ = Triangle::new(pt((ax, ay)), pt((ax - 9.0, ay + alen)), pt((ax + 9.0, ay + alen)))
-        .into_styled(PrimitiveStyle::with_fill(INK))
-        .draw(&mut c);
+    let _ = Triangle::new(
+        pt((ax, ay)),
+        pt((ax - 9.0, ay + alen)),
+        pt((ax + 9.0, ay + alen)),
+    )
+    .into_styled(PrimitiveStyle::with_fill(INK))
+    .draw(&mut c);
     let n_style = MonoTextStyleBuilder::new()
         .font(&FONT_10X20)
         .text_color(INK)
@@ -145,14 +170,33 @@ pub fn write_png(path: &Path, pic: &Picture) -> Result<PathBuf> {
     let (lx, ly) = (f64::from(w) - 40.0 - LEGEND_W, y0 - 6.0);
     for k in 0..LEGEND_W as u32 {
         let col = height_colour(f64::from(k) / (LEGEND_W - 1.0));
-        let _ = Line::new(pt((lx + f64::from(k), ly)), pt((lx + f64::from(k), ly + 12.0)))
-            .into_styled(PrimitiveStyle::with_stroke(Rgb888::new(col[0], col[1], col[2]), 1))
-            .draw(&mut c);
+        let _ = Line::new(
+            pt((lx + f64::from(k), ly)),
+            pt((lx + f64::from(k), ly + 12.0)),
+        )
+        .into_styled(PrimitiveStyle::with_stroke(
+            Rgb888::new(col[0], col[1], col[2]),
+            1,
+        ))
+        .draw(&mut c);
     }
-    let (z0, z1) = pic.height_range;
-    text(&format!("{z0:.1}"), (lx, ly + 24.0), Alignment::Left, &mut c);
-    text(&format!("{z1:.1} m up"), (lx + LEGEND_W, ly + 24.0), Alignment::Right, &mut c);
-    text("height in G", (lx + LEGEND_W / 2.0, ly - 10.0), Alignment::Center, &mut c);
+    let (z0, z1) = (
+        height_label(pic.height_range.0),
+        height_label(pic.height_range.1),
+    );
+    text(&z0, (lx, ly + 24.0), Alignment::Left, &mut c);
+    text(
+        &format!("{z1} m up"),
+        (lx + LEGEND_W, ly + 24.0),
+        Alignment::Right,
+        &mut c,
+    );
+    text(
+        "height in G",
+        (lx + LEGEND_W / 2.0, ly - 10.0),
+        Alignment::Center,
+        &mut c,
+    );
     let bytes = encode_png(w, h, &c.rgb, png::ColorType::Rgb)?;
     std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path.to_path_buf())
@@ -166,8 +210,12 @@ pub fn write_svg(path: &Path, pic: &Picture) -> Result<PathBuf> {
             rgba[i * 4..i * 4 + 4].copy_from_slice(&[*r, *g, *b, 255]);
         }
     }
-    let layer = base64::engine::general_purpose::STANDARD
-        .encode(encode_png(w, h, &rgba, png::ColorType::Rgba)?);
+    let layer = base64::engine::general_purpose::STANDARD.encode(encode_png(
+        w,
+        h,
+        &rgba,
+        png::ColorType::Rgba,
+    )?);
     let mut s = String::new();
     use std::fmt::Write as _;
     let _ = writeln!(
@@ -244,10 +292,13 @@ pub fn write_svg(path: &Path, pic: &Picture) -> Result<PathBuf> {
             })
             .collect::<String>()
     );
-    let (z0, z1) = pic.height_range;
+    let (z0, z1) = (
+        height_label(pic.height_range.0),
+        height_label(pic.height_range.1),
+    );
     let _ = writeln!(
         s,
-        r#"<text x="{lx:.1}" y="{:.1}">{z0:.1}</text><text x="{:.1}" y="{:.1}" text-anchor="end">{z1:.1} m up</text><text x="{:.1}" y="{:.1}" text-anchor="middle">height in G</text>"#,
+        r#"<text x="{lx:.1}" y="{:.1}">{z0}</text><text x="{:.1}" y="{:.1}" text-anchor="end">{z1} m up</text><text x="{:.1}" y="{:.1}" text-anchor="middle">height in G</text>"#,
         ly + 28.0,
         lx + LEGEND_W,
         ly + 28.0,
