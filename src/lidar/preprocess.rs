@@ -174,7 +174,10 @@ mod tests {
                 point(f32::NAN, 0.0, 0.0, 0),
                 point(0.1, 0.0, 0.0, 0),             // blind
                 point(100.0, 0.0, 0.0, 0),           // beyond range
-                point(5.0, 0.1, 0.1, 10),            // kept
+                LidarPoint {
+                    intensity: 42.0,
+                    ..point(5.0, 0.1, 0.1, 10) // kept
+                },
                 point(5.1, 0.2, 0.15, 20),           // same voxel: dropped
                 point(5.0, 2.0, 0.1, 30),            // kept
                 point(5.0, 2.0, 0.1, 2_000_000_000), // bad time
@@ -190,6 +193,8 @@ mod tests {
         assert_eq!(out.len(), 2);
         assert_eq!(end, Some(1_030));
         assert!((out[0].p - Vector3::new(7.0, 0.1, 0.1)).norm() < 1e-6);
+        // The intensity rides along to the keyframes (the global map's).
+        assert_eq!((out[0].intensity, out[1].intensity), (42.0, 10.0));
         assert_eq!(
             rej,
             PointRejections {

@@ -142,7 +142,9 @@ def test_geojson_is_valid_rfc7946_in_lon_lat_order(run):
     t = meta["targets"][0]
     lat, lon, h = pymap3d.enu2geodetic(*t["p_g"], meta["origin_latitude_deg"], meta["origin_longitude_deg"], meta["origin_height_m"])
     f = next(f for f in targets.features if f.properties["id"] == t["id"])
-    np.testing.assert_allclose(f.geometry.coordinates, [lon, lat, h], atol=1e-7)
+    # Written to 1e-8° and 1 mm.
+    np.testing.assert_allclose(f.geometry.coordinates[:2], [lon, lat], atol=1e-8)
+    assert abs(f.geometry.coordinates[2] - h) <= 5e-4
 
 
 def test_png_is_a_picture_of_the_map(run):
