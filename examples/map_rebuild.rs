@@ -15,7 +15,8 @@ fn main() -> anyhow::Result<()> {
         .nth(1)
         .ok_or_else(|| anyhow::anyhow!("usage: map_rebuild OUT (a minenav replay directory)"))?;
     let clock = Instant::now();
-    let (inputs, clouds, poses, _) = MapInputs::load(std::path::Path::new(&run))?;
+    let r = MapInputs::load(std::path::Path::new(&run))?;
+    let (inputs, clouds, poses) = (r.inputs, r.clouds, r.poses);
     let load_s = clock.elapsed().as_secs_f64();
     let points_in: usize = clouds.iter().map(|c| c.len()).sum();
     let clock = Instant::now();

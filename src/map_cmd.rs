@@ -4,7 +4,7 @@
 
 use crate::earth::EnuFrame;
 use crate::map::{GlobalMap, MapFormat, MapSummary};
-use crate::map_files::{self, Frame, MapInputs, MapScene};
+use crate::map_files::{self, Frame, MapInputs, MapScene, RunMap};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -62,26 +62,22 @@ pub fn run(args: &MapArgs) -> Result<()> {
     }
 }
 
-fn load(
-    run: &std::path::Path,
-    voxel: Option<f64>,
-) -> Result<(
-    MapInputs,
-    GlobalMap,
-    Vec<(i64, nalgebra::Isometry3<f64>)>,
-    f64,
-)> {
-    let (inputs, clouds, poses, trajectory) = MapInputs::load(run)?;
+/// A run's map built at `voxel` (default: the run's), and the seconds the merge took.
+fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(RunMap, GlobalMap, f64)> {
+    let mut r = MapInputs::load(run)?;
+    let (clouds, poses) = (std::mem::take(&mut r.clouds), std::mem::take(&mut r.poses));
+    let inputs = &r.inputs;
     let voxel = voxel.unwrap_or(inputs.voxel_m);
     let started = Instant::now();
     let map = GlobalMap::build(clouds, &poses, voxel)
         .with_context(|| format!("cannot build the map of {}", run.display()))?;
-    Ok((inputs, map, trajectory, started.elapsed().as_secs_f64()))
+    Ok((r, map, started.elapsed().as_secs_f64()))
 }
 
 fn info(run: &std::path::Path, json: bool) -> Result<()> {
-    let (inputs, map, trajectory, build_s) = load(run, None)?;
-    let s = MapSummary::new(&map, &trajectory, &inputs.targets);
+    let (r, map, build_s) = load(run, None)?;
+    let inputs = &r.inputs;
+    let s = MapSummary::new(&map, &r.trajectory, &inputs.targets);
     if json {
         let mut v = serde_json::to_value(&s)?;
         v["build_s"] = build_s.into();
@@ -140,7 +136,8 @@ fn export(
         (64..=16_384).contains(&picture_px),
         "--picture-px {picture_px}: must be in 64…16384"
     );
-    let (inputs, map, trajectory, build_s) = load(run, voxel)?;
+    let (r, map, build_s) = load(run, voxel)?;
+    let (inputs, trajectory) = (&r.inputs, &r.trajectory);
     let formats: Vec<MapFormat> = if formats.is_empty() {
         crate::map::MapConfig::default().formats
     } else {
@@ -149,7 +146,7 @@ fn export(
     let enu = EnuFrame::new(inputs.origin);
     let scene = MapScene {
         map: &map,
-        trajectory: &trajectory,
+        trajectory,
         targets: &inputs.targets,
         enu: &enu,
     };

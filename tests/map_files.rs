@@ -69,7 +69,8 @@ fn every_format_is_written_and_the_kept_inputs_rebuild_the_same_map() {
     }
     assert_eq!(written.summary.unwrap().points, reference.points().len());
 
-    let (inputs, clouds, poses2, trajectory) = MapInputs::load(dir.path()).unwrap();
+    let r = MapInputs::load(dir.path()).unwrap();
+    let (inputs, clouds, poses2, trajectory) = (r.inputs, r.clouds, r.poses, r.trajectory);
     assert_eq!(inputs.targets, targets);
     assert_eq!(trajectory.len(), 20);
     let again = GlobalMap::build(clouds, &poses2, inputs.voxel_m).unwrap();
@@ -118,6 +119,8 @@ fn every_format_is_written_and_the_kept_inputs_rebuild_the_same_map() {
 #[test]
 fn a_run_dir_without_a_map_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
-    let err = MapInputs::load(dir.path()).unwrap_err();
+    let Err(err) = MapInputs::load(dir.path()) else {
+        panic!("an empty directory has no map");
+    };
     assert!(format!("{err:#}").contains("map.json"), "{err:#}");
 }

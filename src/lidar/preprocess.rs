@@ -172,8 +172,8 @@ mod tests {
             sensor: "front".into(),
             points: vec![
                 point(f32::NAN, 0.0, 0.0, 0),
-                point(0.1, 0.0, 0.0, 0),             // blind
-                point(100.0, 0.0, 0.0, 0),           // beyond range
+                point(0.1, 0.0, 0.0, 0),   // blind
+                point(100.0, 0.0, 0.0, 0), // beyond range
                 LidarPoint {
                     intensity: 42.0,
                     ..point(5.0, 0.1, 0.1, 10) // kept

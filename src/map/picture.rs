@@ -117,14 +117,18 @@ impl Picture {
             })
             .collect();
         pic.rasterise(map);
-        // Scale bar about a fifth of the width, bottom left; north arrow top right.
+        // In the footer band, clear of the map: the scale bar (about a fifth of the width)
+        // bottom left, the north arrow in the middle (the legend goes bottom right).
         let bar_m = round_length(f64::from(width) / 5.0 / scale);
         pic.scale_bar = (
             (MARGIN_PX, f64::from(height) - FOOTER_PX / 2.0),
             bar_m * scale,
             bar_m,
         );
-        pic.north_arrow = ((f64::from(width) - MARGIN_PX / 2.0 - 10.0, 12.0), 36.0);
+        pic.north_arrow = (
+            (f64::from(width) / 2.0, f64::from(height) - FOOTER_PX - 8.0),
+            36.0,
+        );
         pic
     }
 

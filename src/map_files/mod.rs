@@ -11,7 +11,7 @@ mod picture;
 mod ply;
 mod store;
 
-pub use store::{MAP_JSON, MapInputs};
+pub use store::{MAP_JSON, MapInputs, RunMap};
 
 use crate::earth::{EnuFrame, Geodetic};
 use crate::map::picture::Picture;

@@ -55,16 +55,8 @@ impl MapInputs {
             .with_context(|| format!("cannot write {}", path.display()))
     }
 
-    /// Reads a run's map inputs: (inputs, keyframe clouds, keyframe poses, trajectory).
-    #[allow(clippy::type_complexity)]
-    pub fn load(
-        run: &Path,
-    ) -> Result<(
-        Self,
-        Vec<KeyframeCloud>,
-        Vec<Isometry3<f64>>,
-        Vec<(TimeNs, Isometry3<f64>)>,
-    )> {
+    /// Reads a run's map inputs.
+    pub fn load(run: &Path) -> Result<RunMap> {
         let path = run.join(MAP_JSON);
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!(
@@ -94,8 +86,8 @@ impl MapInputs {
         let times: Vec<TimeNs> = poses.iter().map(|p| p.0).collect();
         let clouds = super::ply::read_keyframes(&run.join(KEYFRAMES_PLY), &times)?;
         let trajectory = read_trajectory(&run.join("trajectory.tum"))?;
-        Ok((
-            Self {
+        Ok(RunMap {
+            inputs: Self {
                 origin: Geodetic::from_degrees(
                     j.origin_latitude_deg,
                     j.origin_longitude_deg,
@@ -106,10 +98,21 @@ impl MapInputs {
                 keyframe_times: times,
             },
             clouds,
-            poses.into_iter().map(|p| p.1).collect(),
+            poses: poses.into_iter().map(|p| p.1).collect(),
             trajectory,
-        ))
+        })
     }
+}
+
+/// What a run kept of its map.
+pub struct RunMap {
+    pub inputs: MapInputs,
+    /// Keyframe k's cloud, in I.
+    pub clouds: Vec<KeyframeCloud>,
+    /// Keyframe k's pose (T_G_I) the map was built under.
+    pub poses: Vec<Isometry3<f64>>,
+    /// The run's trajectory (`trajectory.tum`).
+    pub trajectory: Vec<(TimeNs, Isometry3<f64>)>,
 }
 
 /// `keyframes.ply` and `keyframe_poses.tum` (the poses are written by the caller's order).
