@@ -88,12 +88,14 @@ fn every_format_is_written_and_the_kept_inputs_rebuild_the_same_map() {
     assert_eq!(h.number_of_points() as usize, reference.points().len());
     let wkt = String::from_utf8(h.get_wkt_crs_bytes().unwrap().to_vec()).unwrap();
     assert!(wkt.contains("Geographic/topocentric conversions") && wkt.contains("110.3"));
-    let first = las.points().next().unwrap().unwrap();
+    let all = las.read_all().unwrap();
+    assert_eq!(all.len(), reference.points().len());
+    let first = all.points().next().unwrap().unwrap();
     let q = reference.points()[0];
     assert!((first.x - f64::from(q.p[0])).abs() < 1e-3);
     assert_eq!(first.extra_bytes, q.keyframe.to_le_bytes().to_vec());
     let mut laz = las::Reader::from_path(dir.path().join("map.laz")).unwrap();
-    assert_eq!(laz.points().count(), reference.points().len());
+    assert_eq!(laz.read_all().unwrap().len(), reference.points().len());
 
     // PCD: a binary PCD 0.7 header with the fields in order.
     let pcd = std::fs::read(dir.path().join("map.pcd")).unwrap();
