@@ -14,7 +14,10 @@
 //! - `degeneracy.jsonl`: one line per LiDAR sweep (points, planes matched, iterations, residual,
 //!   the normalised eigenvalues of the LiDAR information and its weak directions);
 //! - `timing.json`: median / p99 / count of the per-sweep time, whole and by stage, ms;
-//! - `summary.json`: counters of every rejection, where the start position came from.
+//! - `summary.json`: counters of every rejection, where the start position came from;
+//! - the global map (`[map] formats`): `map.pcd`, `map.las`, `map.ply`, `trajectory.geojson`,
+//!   `targets.geojson`, `map.png`, `map.svg`, and its inputs `keyframes.ply`,
+//!   `keyframe_poses.tum`, `map.json` (for `minenav map`); see `map_files`.
 
 use crate::backend::{Backend, BackendInput};
 use crate::config::Config;
@@ -22,6 +25,7 @@ use crate::estimator::lidar::ScanReport;
 use crate::estimator::{Estimator, PoseEstimate, ScanTiming};
 use crate::eval::TumWriter;
 use crate::log::LogReader;
+use crate::map::KeyframeCloud;
 use crate::merge::ReorderBuffer;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -107,6 +111,9 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             *slot = Some(err);
         }
     };
+    // The map's clouds (compact, in I) only when a map is to be written.
+    let keep_clouds = !cfg.map.formats.is_empty();
+    let mut keyframe_clouds = Vec::new();
     let mut to_backend = |backend: &mut Option<Backend>| {
         let taken = inputs
             .lock()
@@ -115,6 +122,8 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         for i in &taken {
             if let BackendInput::Keyframe(k) = i {
                 keyframes_frontend.push((k.t, k.t_odom_body));
+                keyframe_clouds
+                    .push(keep_clouds.then(|| KeyframeCloud::new(k.t, &k.points, &k.intensities)));
             }
             if let Some(b) = backend.as_mut()
                 && let Some(c) = b.handle(i)
@@ -223,6 +232,43 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         }
         None => serde_json::Value::Null,
     };
+    // The global map, under the backend's keyframe poses (the frontend's where it is off).
+    let (mut clouds, mut kf_poses, mut map_points_dropped) = (Vec::new(), Vec::new(), 0);
+    for ((t, pose), cloud) in keyframes_frontend.iter().zip(keyframe_clouds) {
+        if let Some((cloud, dropped)) = cloud {
+            clouds.push(cloud);
+            kf_poses.push(corrections.at(*t) * pose);
+            map_points_dropped += dropped;
+        }
+    }
+    let targets = match &backend {
+        Some(b) => b
+            .target_reports()
+            .into_iter()
+            .filter_map(|t| {
+                let (p, source) = match (t.estimated_g, t.surveyed_g) {
+                    (Some(e), _) => (e, crate::map::TargetSource::Estimated),
+                    (None, Some(q)) => (q, crate::map::TargetSource::Surveyed),
+                    (None, None) => return None,
+                };
+                Some(crate::map::MapTarget {
+                    id: t.id,
+                    p_g: p,
+                    source,
+                })
+            })
+            .collect(),
+        None => crate::map_files::surveyed_targets(&cfg),
+    };
+    let map = crate::map_files::write_run(
+        &args.output,
+        clouds,
+        &kf_poses,
+        &targets,
+        &cfg.origin_geodetic(),
+        &cfg.map,
+    )?;
+    memory.sample_now();
     let counters = estimator.counters();
     let stats = messages.stats();
     let report = serde_json::json!({
@@ -235,6 +281,15 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "disabled": args.disable,
         "memory": memory.report(),
         "backend": backend_report,
+        "map": {
+            "points": map.summary.as_ref().map_or(0, |m| m.points),
+            "keyframes": map.summary.as_ref().map_or(0, |m| m.keyframes),
+            "points_dropped_out_of_range": map_points_dropped,
+            "build_s": map.build_s,
+            "write_s": map.write_s,
+            "heap_mb": map.map_mb,
+            "files": map.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+        },
     });
     let path = args.output.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
@@ -252,6 +307,19 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         counters.lidar.sweeps_degenerate,
         counters.filter_resets
     );
+    if let Some(m) = &map.summary {
+        eprintln!(
+            "replay: map {} points from {} keyframes ({:.2} s to build) → {}",
+            m.points,
+            m.keyframes,
+            map.build_s,
+            map.files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     Ok(())
 }
 
@@ -313,6 +381,14 @@ impl MemoryTrace {
         self.next_t = Some(t + 10_000_000_000);
         if let Some(mb) = anon_rss_mb() {
             self.samples.push(((t - first) as f64 * 1e-9, mb));
+        }
+    }
+
+    /// A sample now, whatever the log time (after the map is built).
+    fn sample_now(&mut self) {
+        if let Some(mb) = anon_rss_mb() {
+            let t = self.samples.last().map_or(0.0, |s| s.0);
+            self.samples.push((t, mb));
         }
     }
 

@@ -134,6 +134,7 @@ fn drive(yaw_err: f64, faults: Faults) -> Drive {
             t_odom_body: front,
             covariance,
             points: Vec::new(),
+            intensities: Vec::new(),
             spheres,
         }));
         d.truth.push((t, *x));

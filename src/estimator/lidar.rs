@@ -192,6 +192,8 @@ pub struct Keyframe {
     /// Spheres detected since the previous keyframe (bright clusters fitting the targets'
     /// radius), fused per sphere, in I at `t`: the backend identifies them with the tags heard.
     pub spheres: Vec<Sighting>,
+    /// Each point's intensity as its LiDAR reported it (same length and order as `points`).
+    pub intensities: Vec<f32>,
 }
 
 struct OpenSweep {
@@ -435,6 +437,7 @@ impl LidarOdometry {
                     SweepPoint {
                         p: p.coords,
                         t: scan.t + d.t_offset_ns,
+                        intensity: 0.0,
                     },
                     r * d.covariance * r.transpose(),
                 ));
@@ -728,6 +731,7 @@ impl LidarOdometry {
                     .map(|q| [q.p.x as f32, q.p.y as f32, q.p.z as f32])
                     .collect(),
                 spheres,
+                intensities: points.iter().map(|q| q.intensity).collect(),
             });
         }
         self.pending_spheres.clear();
