@@ -1,16 +1,34 @@
-//! The backend's use of the pose graph: a 3,000-node chain built one node at a time, with a loop
-//! closure every 300 nodes (a helix of 300-node laps; node k closes on node k − 300 below it).
-//! Prints the median, p99 and maximum time per update for odometry-only nodes and for loop
-//! closures (node + factors + `update`). `cargo bench --bench pose_graph_incremental`
+//! The backend's use of the pose graph: a helix chain (laps of 300 nodes, node k closes a loop on
+//! node k − 300 below it) built one node at a time, a unary position factor (a surveyed target)
+//! every 50 nodes, an update after each node, the newest pose read after each update.
+//! Prints one JSON object: median, p99 and max time per update without and with a loop or
+//! unary factor, the final error (GTSAM's 0.5 Σ rᵀΩr over every factor), the peak resident
+//! memory, and with `--marginal` the time with the newest pose's marginal on and its largest
+//! relative difference from the batch inverse.
+//!
+//! `cargo bench --bench pose_graph_incremental -- [--nodes N] [--wrong-loops F] [--marginal]
+//!  [--events FILE]`
+//!
+//! `--wrong-loops F` replaces that fraction of the loops by wrong ones (random pairs, a few metres
+//! and tenths of a radian off) and puts every loop under Geman-McClure with GNC; the JSON then
+//! carries the APE against the truth and the largest weight of a wrong loop. `--events FILE`
+//! writes the run (nodes with the guess given, factors, updates, the truth and the final
+//! estimate) for `benches/isam2_vs_gtsam.py` to replay in GTSAM's ISAM2.
 
-use minenav::graph::{Factor, NodeId, Pose, PoseGraph, SolverParams, Update};
-use nalgebra::{Matrix6, UnitQuaternion, Vector3, Vector6};
-use rand::SeedableRng;
+use minenav::graph::{Factor, Kernel, NodeId, Pose, PoseGraph, SolverParams, Update};
+use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
+use std::fmt::Write as _;
 use std::time::Instant;
 
-const NODES: usize = 3000;
 const LAP: usize = 300;
+const TARGET_EVERY: usize = 50;
+/// Odometry between keyframes and loop closures: 2 cm, 0.002 rad (1σ per axis).
+const SIGMA_T: f64 = 0.02;
+const SIGMA_R: f64 = 0.002;
+/// A surveyed target's position, 5 cm.
+const SIGMA_P: f64 = 0.05;
 
 fn truth(k: usize) -> Pose {
     let a = std::f64::consts::TAU * k as f64 / LAP as f64;
@@ -22,23 +40,81 @@ fn truth(k: usize) -> Pose {
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+fn stats(v: &mut [f64]) -> serde_json::Value {
+    v.sort_by(f64::total_cmp);
+    serde_json::json!({
+        "n": v.len(),
+        "median_ms": percentile(v, 0.5),
+        "p99_ms": percentile(v, 0.99),
+        "max_ms": v.last().copied().unwrap_or(f64::NAN),
+    })
+}
+
+fn push_pose(out: &mut String, p: &Pose) {
+    let t = p.translation.vector;
+    let q = p.rotation.coords;
+    write!(out, " {} {} {} {} {} {} {}", t.x, t.y, t.z, q.x, q.y, q.z, q.w).unwrap();
+}
+
+/// Peak resident set of this process (Linux `VmHWM`), MiB.
+fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+struct Args {
+    nodes: usize,
+    wrong: f64,
+    marginal: bool,
+    events: Option<std::path::PathBuf>,
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        nodes: 3000,
+        wrong: 0.0,
+        marginal: false,
+        events: None,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(s) = it.next() {
+        match s.as_str() {
+            "--nodes" => a.nodes = it.next().and_then(|v| v.parse().ok()).expect("--nodes N"),
+            "--wrong-loops" => {
+                a.wrong = it.next().and_then(|v| v.parse().ok()).expect("--wrong-loops F")
+            }
+            "--marginal" => a.marginal = true,
+            "--events" => a.events = Some(it.next().expect("--events FILE").into()),
+            _ => {} // cargo bench's own flags (--bench)
+        }
+    }
+    a
+}
+
 fn main() {
-    let (st, sr) = (0.02, 0.002);
+    let a = args();
     let info = Matrix6::from_diagonal(&Vector6::new(
-        1.0 / (st * st),
-        1.0 / (st * st),
-        1.0 / (st * st),
-        1.0 / (sr * sr),
-        1.0 / (sr * sr),
-        1.0 / (sr * sr),
+        1.0 / (SIGMA_T * SIGMA_T),
+        1.0 / (SIGMA_T * SIGMA_T),
+        1.0 / (SIGMA_T * SIGMA_T),
+        1.0 / (SIGMA_R * SIGMA_R),
+        1.0 / (SIGMA_R * SIGMA_R),
+        1.0 / (SIGMA_R * SIGMA_R),
     ));
+    let info_p = Matrix3::identity() / (SIGMA_P * SIGMA_P);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let nt = Normal::new(0.0, st).unwrap();
-    let nr = Normal::new(0.0, sr).unwrap();
-    let mut noise = |rng: &mut rand_chacha::ChaCha8Rng| {
+    let nt = Normal::new(0.0, SIGMA_T).unwrap();
+    let nr = Normal::new(0.0, SIGMA_R).unwrap();
+    let np = Normal::new(0.0, SIGMA_P).unwrap();
+    let noise = |rng: &mut rand_chacha::ChaCha8Rng| {
         let d = Vector6::new(
             nt.sample(rng),
             nt.sample(rng),
@@ -49,53 +125,123 @@ fn main() {
         );
         minenav::math::se3::exp(&d)
     };
-    let params = SolverParams::default();
+    // χ² of 6 degrees of freedom at 99.9 %: 22.46 (a loop farther than that is an outlier).
+    let loop_kernel = if a.wrong > 0.0 {
+        Kernel::GemanMcClure(22.46f64.sqrt())
+    } else {
+        Kernel::None
+    };
+    let mut params = SolverParams::default();
+    params.incremental.newest_marginal = a.marginal;
+    let mut ev = String::new();
     let mut g = PoseGraph::new();
     g.add_node(truth(0)).unwrap();
     g.fix(NodeId(0)).unwrap();
-    let (mut odo, mut loops) = (Vec::new(), Vec::new());
-    let mut odometry_pose = truth(0);
-    for k in 1..NODES {
+    ev.push_str("NODE 0");
+    push_pose(&mut ev, &truth(0));
+    ev.push_str("\nFIX 0\n");
+    let (mut plain, mut events) = (Vec::new(), Vec::new());
+    let mut wrong_loops = Vec::new();
+    let mut worst_marginal: f64 = 0.0;
+    let t_run = Instant::now();
+    for k in 1..a.nodes {
         let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng);
-        odometry_pose *= z;
+        // The guess both solvers get: the previous estimate composed with the odometry.
+        let guess = g.pose(NodeId(k - 1)).unwrap() * z;
+        let mut lines = format!("NODE {k}");
+        push_pose(&mut lines, &guess);
+        write!(lines, "\nBETWEEN {} {k}", k - 1).unwrap();
+        push_pose(&mut lines, &z);
+        writeln!(lines, " {SIGMA_T} {SIGMA_R}").unwrap();
+        let mut loop_or_unary = false;
+        let mut extra: Vec<Factor> = Vec::new();
+        if k % LAP == 0 {
+            let (i, zl) = if rng.random::<f64>() < a.wrong {
+                // A wrong loop (a false place recognition): the measurement a true loop would
+                // have, attached to a random earlier node.
+                let i = rng.random_range(0..k - 10);
+                let zl = truth(k - LAP).inverse() * truth(k) * noise(&mut rng);
+                wrong_loops.push(g.factors().len() + 1);
+                (i, zl)
+            } else {
+                (k - LAP, truth(k - LAP).inverse() * truth(k) * noise(&mut rng))
+            };
+            write!(lines, "LOOP {i} {k}").unwrap();
+            push_pose(&mut lines, &zl);
+            writeln!(lines, " {SIGMA_T} {SIGMA_R}").unwrap();
+            extra.push(Factor::between(NodeId(i), NodeId(k), zl, info).with_kernel(loop_kernel));
+            loop_or_unary = true;
+        }
+        if k % TARGET_EVERY == 0 {
+            let p = truth(k).translation.vector
+                + Vector3::new(np.sample(&mut rng), np.sample(&mut rng), np.sample(&mut rng));
+            writeln!(lines, "POSITION {k} {} {} {} {SIGMA_P}", p.x, p.y, p.z).unwrap();
+            extra.push(Factor::position(NodeId(k), Vector3::zeros(), p, info_p));
+            loop_or_unary = true;
+        }
+        lines.push_str("UPDATE\n");
         let t0 = Instant::now();
-        let n = g.add_node(odometry_pose).unwrap();
+        let n = g.add_node(guess).unwrap();
         g.add_factor(Factor::between(NodeId(k - 1), n, z, info))
             .unwrap();
-        let is_loop = k % LAP == 0;
-        if is_loop {
-            let zl = truth(k - LAP).inverse() * truth(k) * noise(&mut rng);
-            g.add_factor(Factor::between(NodeId(k - LAP), n, zl, info))
-                .unwrap();
+        for f in extra {
+            g.add_factor(f).unwrap();
         }
         let u = g.update(&params);
+        std::hint::black_box(g.pose(n));
         let dt = t0.elapsed().as_secs_f64() * 1e3;
-        match u {
-            Update::Solved(r) => {
-                assert!(is_loop);
-                loops.push(dt);
-                println!(
-                    "loop at node {k}: {dt:.2} ms, {} iterations, error {:.3} → {:.3}",
-                    r.iterations, r.initial_error, r.final_error
-                );
+        if loop_or_unary { &mut events } else { &mut plain }.push(dt);
+        ev.push_str(&lines);
+        if a.marginal && (k % 1000 == 0 || k == a.nodes - 1) {
+            if let Update::Incremental(r) = &u {
+                let (node, cov) = r.newest_marginal.expect("asked for");
+                let batch = g.batch_marginal_covariance(node).expect("a variable");
+                worst_marginal = worst_marginal.max((cov - batch).norm() / batch.norm());
             }
-            _ => odo.push(dt),
         }
     }
-    let worst = (0..NODES)
+    let seconds = t_run.elapsed().as_secs_f64();
+    let ape = ((0..a.nodes)
         .map(|k| {
-            (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector).norm()
+            (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector)
+                .norm_squared()
         })
-        .fold(0.0, f64::max);
-    for (name, v) in [("odometry node", &mut odo), ("loop closure", &mut loops)] {
-        v.sort_by(f64::total_cmp);
-        println!(
-            "{name}: n = {}, median {:.4} ms, p99 {:.4} ms, max {:.4} ms",
-            v.len(),
-            percentile(v, 0.5),
-            percentile(v, 0.99),
-            v[v.len() - 1]
-        );
+        .sum::<f64>()
+        / a.nodes as f64)
+        .sqrt();
+    let mut out = serde_json::json!({
+        "nodes": a.nodes,
+        "no_loop_or_unary": stats(&mut plain),
+        "loop_or_unary": stats(&mut events),
+        "final_error": g.error(),
+        "ape_m": ape,
+        "seconds": seconds,
+        "peak_rss_mib": peak_rss_mib(),
+    });
+    if a.marginal {
+        out["marginal_max_relative_difference"] = worst_marginal.into();
     }
-    println!("largest position error against the truth after the last loop: {worst:.3} m");
+    if a.wrong > 0.0 {
+        let w = wrong_loops.iter().filter_map(|&f| g.weight(f)).fold(0.0, f64::max);
+        out["wrong_loops"] = wrong_loops.len().into();
+        out["max_wrong_loop_weight"] = w.into();
+        let good = g
+            .robust_weights()
+            .into_iter()
+            .filter(|(i, _)| !wrong_loops.contains(i))
+            .map(|(_, w)| w)
+            .fold(1.0, f64::min);
+        out["min_correct_loop_weight"] = good.into();
+    }
+    if let Some(path) = &a.events {
+        for k in 0..a.nodes {
+            write!(ev, "TRUTH {k}").unwrap();
+            push_pose(&mut ev, &truth(k));
+            write!(ev, "\nESTIMATE {k}").unwrap();
+            push_pose(&mut ev, &g.pose(NodeId(k)).unwrap());
+            ev.push('\n');
+        }
+        std::fs::write(path, ev).expect("writing the events file");
+    }
+    println!("{out}");
 }

@@ -30,15 +30,45 @@ pub struct G2oEdge {
     pub information: Matrix6<f64>,
 }
 
+/// What to do with an edge whose information matrix is not positive definite (some public
+/// benchmarks carry such edges).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Repair {
+    /// Refuse the file, naming the line.
+    #[default]
+    Refuse,
+    /// The nearest symmetric positive-definite matrix in the Frobenius norm: the eigenvalues
+    /// floored at [`NEAREST_PD_FLOOR`] times the largest (Higham 1988, with a floor so the
+    /// result is definite, not only semi-definite).
+    Nearest,
+    /// Isotropic weights per block as SE-Sync reads g2o files: `3 / tr(Ω_t⁻¹)` for the
+    /// translation and `3 / tr(Ω_R⁻¹)` for the rotation, the cross terms dropped.
+    Isotropic,
+}
+
+/// Eigenvalue floor of [`Repair::Nearest`], relative to the largest: a condition number of at
+/// most 1e6 keeps the repaired direction weak but the Cholesky well posed.
+pub const NEAREST_PD_FLOOR: f64 = 1e-6;
+
 /// Reads a file; with no `FIX` line the first vertex is fixed (GTSAM's and g2o's gauge).
 pub fn read(path: &Path) -> Result<G2oGraph> {
+    read_with(path, Repair::Refuse)
+}
+
+/// [`read`] with a policy for indefinite information matrices.
+pub fn read_with(path: &Path, repair: Repair) -> Result<G2oGraph> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    parse(&text, &path.display().to_string())
+    parse_with(&text, &path.display().to_string(), repair)
 }
 
 /// Parses the text of a g2o file; `name` is used in error messages.
 pub fn parse(text: &str, name: &str) -> Result<G2oGraph> {
+    parse_with(text, name, Repair::Refuse)
+}
+
+/// [`parse`] with a policy for indefinite information matrices.
+pub fn parse_with(text: &str, name: &str, repair: Repair) -> Result<G2oGraph> {
     let mut vertex_ids = Vec::new();
     let mut poses = Vec::new();
     let mut index_of = HashMap::new();
@@ -70,7 +100,7 @@ pub fn parse(text: &str, name: &str) -> Result<G2oGraph> {
                     ids_and_numbers::<2, 28>(&rest).with_context(|| format!("{}: {tag}", at()))?;
                 let ctx = || format!("{}: {tag} {} {}", at(), ids[0], ids[1]);
                 let t = pose_from(&nums[..7]).with_context(ctx)?;
-                let info = information_from(&nums[7..]).with_context(ctx)?;
+                let info = information_from(&nums[7..], repair).with_context(ctx)?;
                 raw_edges.push((lineno, ids, t, info));
             }
             "FIX" => {
@@ -187,7 +217,7 @@ fn pose_from(n: &[f64]) -> Result<Pose> {
     ))
 }
 
-fn information_from(upper: &[f64]) -> Result<Matrix6<f64>> {
+fn information_from(upper: &[f64], repair: Repair) -> Result<Matrix6<f64>> {
     let mut m = Matrix6::zeros();
     let mut k = 0;
     for r in 0..6 {
@@ -197,10 +227,51 @@ fn information_from(upper: &[f64]) -> Result<Matrix6<f64>> {
             k += 1;
         }
     }
-    if m.cholesky().is_none() {
-        bail!("information matrix is not positive definite");
+    if m.cholesky().is_some() {
+        return Ok(m);
     }
-    Ok(m)
+    let repaired = match repair {
+        Repair::Refuse => bail!(
+            "information matrix is not positive definite \
+             (--repair-information nearest|isotropic replaces it)"
+        ),
+        Repair::Nearest => nearest_positive_definite(&m),
+        Repair::Isotropic => isotropic(&m)?,
+    };
+    if repaired.cholesky().is_none() {
+        bail!("information matrix is not positive definite, and its repair is not either");
+    }
+    Ok(repaired)
+}
+
+/// See [`Repair::Nearest`].
+pub fn nearest_positive_definite(m: &Matrix6<f64>) -> Matrix6<f64> {
+    let eig = m.symmetric_eigen();
+    let top = eig.eigenvalues.amax();
+    let floor = NEAREST_PD_FLOOR * top;
+    let d = eig.eigenvalues.map(|l| l.max(floor));
+    let out = eig.eigenvectors * Matrix6::from_diagonal(&d) * eig.eigenvectors.transpose();
+    (out + out.transpose()) * 0.5
+}
+
+/// See [`Repair::Isotropic`].
+pub fn isotropic(m: &Matrix6<f64>) -> Result<Matrix6<f64>> {
+    let weight = |k: usize| -> Result<f64> {
+        let blk = m.fixed_view::<3, 3>(k, k).into_owned();
+        let inv = blk
+            .try_inverse()
+            .ok_or_else(|| anyhow!("its {} block is singular", if k == 0 { "translation" } else { "rotation" }))?;
+        let w = 3.0 / inv.trace();
+        if !(w.is_finite() && w > 0.0) {
+            bail!(
+                "its {} block gives no positive isotropic weight (3 / tr(Ω⁻¹) = {w})",
+                if k == 0 { "translation" } else { "rotation" }
+            );
+        }
+        Ok(w)
+    };
+    let (t, r) = (weight(0)?, weight(3)?);
+    Ok(Matrix6::from_diagonal(&nalgebra::Vector6::new(t, t, t, r, r, r)))
 }
 
 /// The graph's current poses with the file's vertex ids, its edges and fixed vertices.

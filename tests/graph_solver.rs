@@ -1,9 +1,10 @@
 //! The pose-graph solver on graphs with a known optimum, on the small standard benchmarks against
-//! GTSAM's numbers (../shared/data/SOURCES.md), and the incremental path against batch.
+//! GTSAM's numbers (../shared/data/SOURCES.md), and the fixes of the solver review. The
+//! incremental path against batch is `graph_incremental.rs`.
 
 use minenav::graph::{
-    Factor, Kernel, Method, NodeId, Pose, PoseGraph, Refusal, SolverParams, Termination, Update,
-    chordal_initialization,
+    Factor, IncrementalStatus, Kernel, Method, NodeId, Pose, PoseGraph, Refusal, SolverParams,
+    Termination, Update, chordal_initialization,
 };
 use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
 use std::path::Path;
@@ -269,10 +270,13 @@ fn bad_factors_in_a_running_graph_are_refused_and_counted_and_never_make_nan() {
         info(1e-3, 1e-3),
     ))
     .unwrap();
-    let Update::Solved(report) = g.update(&params) else {
-        panic!("a loop must trigger a solve")
+    let before = g.error();
+    let Update::Incremental(report) = g.update(&params) else {
+        panic!("a loop must trigger an update")
     };
-    assert!(report.final_error.is_finite() && report.final_error <= report.initial_error);
+    assert_eq!(report.status, IncrementalStatus::Ok);
+    // One Gauss-Newton step (iSAM2's) need not lower the error; it must stay finite.
+    assert!(g.error().is_finite() && before.is_finite());
     assert!(g.poses().iter().all(|p| {
         p.translation
             .vector
@@ -282,78 +286,14 @@ fn bad_factors_in_a_running_graph_are_refused_and_counted_and_never_make_nan() {
     }));
 }
 
-/// Odometry updates place the new node by composition; a loop triggers a full solve; the result
-/// equals a batch solve of the same graph.
-#[test]
-fn incremental_updates_match_batch() {
-    let truth = helix(60);
-    let noisy = |k: usize| {
-        pose(
-            [0.01 * (k as f64).sin(), 0.02 * (k as f64 * 0.7).cos(), 0.0],
-            [0.0, 0.002 * (k as f64).cos(), 0.003],
-        )
-    };
-    let params = SolverParams::default();
-    let mut inc = PoseGraph::new();
-    inc.add_node(truth[0]).unwrap();
-    inc.fix(NodeId(0)).unwrap();
-    let mut factors = Vec::new();
-    for k in 1..60 {
-        let z = truth[k - 1].inverse() * truth[k] * noisy(k);
-        inc.add_node(Pose::identity()).unwrap(); // a useless guess: the update must place it
-        let f = Factor::between(NodeId(k - 1), NodeId(k), z, info(0.05, 0.01));
-        factors.push(f.clone());
-        inc.add_factor(f).unwrap();
-        if k % 20 == 0 {
-            let f = Factor::between(
-                NodeId(k - 20),
-                NodeId(k),
-                truth[k - 20].inverse() * truth[k],
-                info(0.05, 0.01),
-            );
-            factors.push(f.clone());
-            inc.add_factor(f).unwrap();
-            assert!(matches!(inc.update(&params), Update::Solved(_)));
-        } else {
-            assert!(matches!(inc.update(&params), Update::Extended(1)));
-        }
-    }
-    let mut batch = PoseGraph::new();
-    batch.add_node(truth[0]).unwrap();
-    for k in 1..60 {
-        let prev = batch.pose(NodeId(k - 1)).unwrap();
-        batch
-            .add_node(prev * (truth[k - 1].inverse() * truth[k]))
-            .unwrap();
-    }
-    batch.fix(NodeId(0)).unwrap();
-    for f in factors {
-        batch.add_factor(f).unwrap();
-    }
-    let report = batch.optimize(&params);
-    assert!(
-        (inc.error() - report.final_error).abs() <= 1e-6 * report.final_error.max(1e-9),
-        "{} vs {}",
-        inc.error(),
-        report.final_error
-    );
-    for k in 0..60 {
-        let (dt, dr) = dist(
-            &inc.pose(NodeId(k)).unwrap(),
-            &batch.pose(NodeId(k)).unwrap(),
-        );
-        assert!(dt < 1e-4 && dr < 1e-5, "node {k}: {dt} m {dr} rad");
-    }
-}
-
 fn data(name: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/posegraph")
         .join(name)
 }
 
-/// GTSAM 4.3.0 LM from the file's poses (SOURCES.md): initial and final errors.
-fn check_against_gtsam(name: &str, gtsam_initial: f64, gtsam_final: f64) {
+/// GTSAM 4.3.0 LM from the file's poses (SOURCES.md): initial and final errors, iterations.
+fn check_against_gtsam(name: &str, gtsam_initial: f64, gtsam_final: f64, gtsam_iterations: usize) {
     let mut file = minenav::g2o::read(&data(name)).unwrap();
     let initial = file.graph.error();
     assert!(
@@ -367,26 +307,27 @@ fn check_against_gtsam(name: &str, gtsam_initial: f64, gtsam_final: f64) {
         report.final_error
     );
     assert!(report.final_error.is_finite());
+    assert_eq!(report.iterations, gtsam_iterations, "{name}: iterations as GTSAM counts them");
 }
 
 #[test]
 fn tiny_grid_matches_gtsam() {
-    check_against_gtsam("tinyGrid3D.g2o", 143.32, 9.3139);
+    check_against_gtsam("tinyGrid3D.g2o", 143.32, 9.3139, 5);
 }
 
 #[test]
 fn small_grid_matches_gtsam() {
-    check_against_gtsam("smallGrid3D.g2o", 83_894.33, 517.9253);
+    check_against_gtsam("smallGrid3D.g2o", 83_894.33, 517.9253, 7);
 }
 
 #[test]
 fn parking_garage_matches_gtsam() {
-    check_against_gtsam("parking-garage.g2o", 8_363.6, 0.6342);
+    check_against_gtsam("parking-garage.g2o", 8_363.6, 0.6342, 6);
 }
 
 #[test]
 fn sphere2500_matches_gtsam() {
-    check_against_gtsam("sphere2500.g2o", 1_305_657.7, 675.701);
+    check_against_gtsam("sphere2500.g2o", 1_305_657.7, 675.701, 5);
 }
 
 #[test]
@@ -403,4 +344,88 @@ fn chordal_initialisation_then_lm_reaches_the_gtsam_optimum_on_small_grid() {
     );
     let report = file.graph.optimize(&SolverParams::default());
     assert!(report.final_error <= 517.9253 * 1.001, "{report:?}");
+}
+
+#[test]
+fn a_self_edge_and_a_non_unit_quaternion_have_their_own_refusals() {
+    let mut g = PoseGraph::new();
+    g.add_node(Pose::identity()).unwrap();
+    let q = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(2.0, 0.0, 0.0, 0.0));
+    let scaled = Pose::from_parts(Vector3::zeros().into(), q);
+    assert_eq!(g.add_node(scaled), Err(Refusal::NotUnitQuaternion));
+    let self_edge = Factor::between(NodeId(0), NodeId(0), Pose::identity(), info(0.1, 0.1));
+    assert_eq!(g.add_factor(self_edge), Err(Refusal::SelfEdge));
+    let c = g.refusals();
+    assert_eq!((c.not_unit_quaternion, c.self_edge, c.missing_node, c.total()), (1, 1, 0, 2));
+    assert_eq!(g.len(), 1);
+}
+
+#[test]
+fn a_component_without_anchor_is_found_before_any_factorisation() {
+    let truth = helix(6);
+    let mut g = PoseGraph::new();
+    for t in &truth {
+        g.add_node(*t).unwrap();
+    }
+    g.fix(NodeId(0)).unwrap();
+    for (i, j) in [(0, 1), (1, 2), (3, 4), (4, 5)] {
+        let z = truth[i].inverse() * truth[j];
+        g.add_factor(Factor::between(NodeId(i), NodeId(j), z, info(0.1, 0.1)))
+            .unwrap();
+    }
+    for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
+        let params = SolverParams { method, ..SolverParams::default() };
+        let before = g.poses().to_vec();
+        let r = g.optimize(&params);
+        assert_eq!(r.termination, Termination::NotConnected);
+        assert_eq!(g.poses(), &before[..]);
+    }
+    // The incremental solver keeps the free component's factors waiting for an anchor.
+    let Update::Incremental(r) = g.update(&SolverParams::default()) else {
+        panic!("two factors are anchored")
+    };
+    assert_eq!((r.factors_added, r.factors_pending), (2, 2));
+    let f = Factor::position(NodeId(5), Vector3::zeros(), truth[5].translation.vector, Matrix3::identity());
+    g.add_factor(f).unwrap();
+    g.add_factor(Factor::prior(NodeId(3), truth[3], info(0.1, 0.1))).unwrap();
+    let Update::Incremental(r) = g.update(&SolverParams::default()) else {
+        panic!("the component is anchored now")
+    };
+    assert_eq!((r.status, r.factors_added, r.factors_pending), (IncrementalStatus::Ok, 4, 0));
+}
+
+#[test]
+fn levenberg_marquardt_never_raises_the_error_at_the_optimum() {
+    // Started at its own optimum the model predicts no decrease; GTSAM's rule takes such a step
+    // only when the error does not rise.
+    let mut file = minenav::g2o::read(&data("smallGrid3D.g2o")).unwrap();
+    file.graph.optimize(&SolverParams::default());
+    for _ in 0..3 {
+        let r = file.graph.optimize(&SolverParams::default());
+        assert!(r.final_error <= r.initial_error, "{r:?}");
+    }
+}
+
+#[test]
+fn gauss_newton_reports_a_rejected_step() {
+    // A loop 100 km and 3 rad from the chain, trusted to a millimetre: the first Gauss-Newton
+    // step overshoots and raises the error.
+    let truth = helix(5);
+    let mut g = PoseGraph::new();
+    for t in &truth {
+        g.add_node(*t).unwrap();
+    }
+    g.fix(NodeId(0)).unwrap();
+    for k in 0..4 {
+        let z = truth[k].inverse() * truth[k + 1];
+        g.add_factor(Factor::between(NodeId(k), NodeId(k + 1), z, info(0.1, 0.1)))
+            .unwrap();
+    }
+    let wild = pose([1e5, -1e5, 1e5], [3.0, 0.0, 0.0]);
+    g.add_factor(Factor::between(NodeId(1), NodeId(3), wild, info(1e-3, 1e-3)))
+        .unwrap();
+    let params = SolverParams { method: Method::GaussNewton, ..SolverParams::default() };
+    let r = g.optimize(&params);
+    assert!(r.final_error <= r.initial_error, "{r:?}");
+    assert_ne!(r.termination, Termination::Converged, "{r:?}");
 }

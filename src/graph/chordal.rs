@@ -5,7 +5,8 @@
 //! Only between factors take part; fixed nodes (or node 0 when none is fixed) are the anchors.
 
 use super::factor::{Factor, Measurement, Pose};
-use super::linear::BlockSystem;
+use super::connectivity::Components;
+use super::linear::{BlockSystem, SymbolicError};
 use nalgebra::{Matrix3, Vector3};
 
 /// Why the initialisation could not be computed.
@@ -15,6 +16,10 @@ pub enum ChordalError {
     Empty,
     #[error("the between factors do not connect every node to a fixed node")]
     NotConnected,
+    #[error("the normal equations are singular (a zero or degenerate edge weight)")]
+    Singular,
+    #[error(transparent)]
+    Symbolic(#[from] SymbolicError),
 }
 
 /// New poses for every node from the between factors and the anchors' current poses.
@@ -29,6 +34,10 @@ pub fn chordal_initialization(
     let mut anchor = fixed.to_vec();
     if !anchor.iter().any(|&f| f) {
         anchor[0] = true;
+    }
+    let mut components = Components::of(poses.len(), &anchor, factors, false);
+    if (0..poses.len()).any(|n| !components.is_anchored(n)) {
+        return Err(ChordalError::NotConnected);
     }
     let mut var_of = vec![None; poses.len()];
     let mut n_vars = 0;
@@ -53,7 +62,7 @@ pub fn chordal_initialization(
         .iter()
         .filter_map(|&(i, j, _, _)| Some((var_of[i]?, var_of[j]?)))
         .collect();
-    let mut sys = BlockSystem::new(3, n_vars, pairs.iter().copied());
+    let mut sys = BlockSystem::new(3, n_vars, pairs.iter().copied())?;
 
     // Rotations: the rows of R_j equal those of R_i · Z, i.e. x_j − Zᵀ x_i = 0 for each row x of
     // the matrices (three independent problems with one matrix). Weight: mean rotation precision.
@@ -88,7 +97,7 @@ pub fn chordal_initialization(
             (None, None) => {}
         }
     }
-    sys.factorize().map_err(|_| ChordalError::NotConnected)?;
+    sys.factorize().map_err(|_| ChordalError::Singular)?;
     for row in 0..3 {
         sys.solve_in_place(&mut rhs[row * n_vars * 3..(row + 1) * n_vars * 3]);
     }
@@ -104,12 +113,14 @@ pub fn chordal_initialization(
     }
 
     // Positions: t_j − t_i − R_i t_ij = 0 in G, weighted by the translation information rotated
-    // into G, W = R_i Ω_t R_iᵀ.
+    // into G. The between residual's translation is expressed in the measured `to` frame,
+    // R_i · Z_R (factor.rs: Log(Z⁻¹ X_i⁻¹ X_j)), so W = (R_i Z_R) Ω_t (R_i Z_R)ᵀ.
     sys.clear();
     let mut b = vec![0.0; 3 * n_vars];
     for &(i, j, z, info) in &edges {
         let ri = rotations[i];
-        let wt: Matrix3<f64> = ri * info.fixed_view::<3, 3>(0, 0) * ri.transpose();
+        let rm = ri * z.rotation.to_rotation_matrix().into_inner();
+        let wt: Matrix3<f64> = rm * info.fixed_view::<3, 3>(0, 0) * rm.transpose();
         let c = ri * z.translation.vector; // t_j − t_i should equal c
         let ti = poses[i].translation.vector;
         let tj = poses[j].translation.vector;
@@ -132,7 +143,7 @@ pub fn chordal_initialization(
             (None, None) => {}
         }
     }
-    sys.factorize().map_err(|_| ChordalError::NotConnected)?;
+    sys.factorize().map_err(|_| ChordalError::Singular)?;
     sys.solve_in_place(&mut b);
     Ok((0..poses.len())
         .map(|n| match var_of[n] {
@@ -194,6 +205,51 @@ mod tests {
         for (a, b) in out.iter().zip(&truth) {
             assert!((a.translation.vector - b.translation.vector).norm() < 1e-9);
             assert!(a.rotation.angle_to(&b.rotation) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn positions_are_the_weighted_optimum_under_anisotropic_translation_information() {
+        // Exact rotations, noisy translations, an information that trusts x 100× more than z:
+        // with the rotations held the between residual is linear in the positions, so the
+        // chordal positions must be a stationary point of the total error.
+        let truth: Vec<Pose> = (0..8)
+            .map(|k| {
+                let a = 0.7 * k as f64;
+                Pose::from_parts(
+                    Vector3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.3 * a).into(),
+                    UnitQuaternion::from_scaled_axis(Vector3::new(0.4 * a, -0.3, 1.1 * a)),
+                )
+            })
+            .collect();
+        let info = Matrix6::from_diagonal(&nalgebra::Vector6::new(1e4, 1e3, 1e2, 1e4, 1e4, 1e4));
+        let mut factors = Vec::new();
+        for (n, (i, j)) in [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (7, 0), (2, 6)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut z = truth[i].inverse() * truth[j];
+            let s = n as f64;
+            z.translation.vector += Vector3::new(0.05 * s.sin(), -0.04 * s.cos(), 0.06);
+            factors.push(Factor::between(NodeId(i), NodeId(j), z, info));
+        }
+        let mut fixed = vec![false; 8];
+        fixed[0] = true;
+        let out = chordal_initialization(&truth, &fixed, &factors).unwrap();
+        for (a, b) in out.iter().zip(&truth) {
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-9);
+        }
+        let err = |p: &[Pose]| -> f64 { factors.iter().map(|f| f.error(p)).sum() };
+        let h = 1e-6;
+        for n in 1..8 {
+            for k in 0..3 {
+                let mut plus = out.clone();
+                let mut minus = out.clone();
+                plus[n].translation.vector[k] += h;
+                minus[n].translation.vector[k] -= h;
+                let grad = (err(&plus) - err(&minus)) / (2.0 * h);
+                assert!(grad.abs() < 1e-3, "node {n} axis {k}: dE/dt = {grad}");
+            }
         }
     }
 

@@ -56,8 +56,10 @@ pub enum Refusal {
     NotUnitQuaternion,
     /// Information not symmetric positive definite.
     NotPositiveDefinite,
-    /// A node that the graph does not have (or a between factor from a node to itself).
+    /// A node that the graph does not have.
     MissingNode,
+    /// A between factor from a node to itself.
+    SelfEdge,
     /// A robust kernel with a parameter ≤ 0.
     BadKernel,
 }
@@ -69,6 +71,7 @@ impl std::fmt::Display for Refusal {
             Refusal::NotUnitQuaternion => "quaternion is not of unit norm",
             Refusal::NotPositiveDefinite => "information matrix is not symmetric positive definite",
             Refusal::MissingNode => "refers to a node the graph does not have",
+            Refusal::SelfEdge => "between factor from a node to itself",
             Refusal::BadKernel => "robust kernel parameter must be finite and > 0",
         })
     }
@@ -144,13 +147,9 @@ impl Factor {
 
     /// Checks everything but the existence of the nodes.
     pub fn validate(&self) -> Result<(), Refusal> {
-        let finite_pose = |p: &Pose| {
-            p.translation.vector.iter().all(|v| v.is_finite())
-                && p.rotation.coords.iter().all(|v| v.is_finite())
-        };
         let finite = match &self.measurement {
-            Measurement::Between { t_from_to, .. } => finite_pose(t_from_to),
-            Measurement::Prior { t_g_node, .. } => finite_pose(t_g_node),
+            Measurement::Between { t_from_to, .. } => is_finite_pose(t_from_to),
+            Measurement::Prior { t_g_node, .. } => is_finite_pose(t_g_node),
             Measurement::Position {
                 p_rel, p_target, ..
             } => p_rel.iter().chain(p_target.iter()).all(|v| v.is_finite()),
@@ -160,12 +159,12 @@ impl Factor {
         }
         match &self.measurement {
             Measurement::Between { t_from_to: p, .. } | Measurement::Prior { t_g_node: p, .. }
-                if (p.rotation.coords.norm() - 1.0).abs() > 1e-9 =>
+                if !is_unit_quaternion(p) =>
             {
                 return Err(Refusal::NotUnitQuaternion);
             }
             Measurement::Between { from, to, .. } if from == to => {
-                return Err(Refusal::MissingNode);
+                return Err(Refusal::SelfEdge);
             }
             _ => {}
         }
@@ -253,6 +252,18 @@ impl Factor {
             }
         }
     }
+}
+
+/// Every number of the pose finite.
+pub fn is_finite_pose(p: &Pose) -> bool {
+    p.translation.vector.iter().all(|v| v.is_finite())
+        && p.rotation.coords.iter().all(|v| v.is_finite())
+}
+
+/// The rotation's quaternion of unit norm to 1e-9: an `Isometry3` built from raw coordinates
+/// (`new_unchecked`) that is not would scale every rotated vector.
+pub fn is_unit_quaternion(p: &Pose) -> bool {
+    (p.rotation.coords.norm() - 1.0).abs() <= 1e-9
 }
 
 /// A factor linearised at the current poses: `r(X ⊕ δ) ≈ r + Σ J[k] δ_k`.
@@ -378,7 +389,7 @@ mod tests {
         asym.information[(0, 1)] = 0.5;
         assert_eq!(asym.validate(), Err(Refusal::NotPositiveDefinite));
         let self_loop = Factor::between(NodeId(1), NodeId(1), z, Matrix6::identity());
-        assert_eq!(self_loop.validate(), Err(Refusal::MissingNode));
+        assert_eq!(self_loop.validate(), Err(Refusal::SelfEdge));
         assert_eq!(
             ok.clone().with_kernel(Kernel::Huber(-1.0)).validate(),
             Err(Refusal::BadKernel)

@@ -23,6 +23,14 @@ use std::ops::Index;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct NotPositiveDefinite;
 
+/// faer could not order or analyse the pattern (an index overflow or no memory).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("sparse {stage} failed: {detail}")]
+pub struct SymbolicError {
+    pub stage: &'static str,
+    pub detail: String,
+}
+
 /// `H` (lower triangle), its Cholesky factor and the right-hand side buffers.
 pub struct BlockSystem {
     b: usize,
@@ -42,7 +50,11 @@ pub struct BlockSystem {
 impl BlockSystem {
     /// The pattern of `n_blocks` blocks of size `b` coupled by `pairs` (block indices, either
     /// order; the diagonal is always present).
-    pub fn new(b: usize, n_blocks: usize, pairs: impl IntoIterator<Item = (usize, usize)>) -> Self {
+    pub fn new(
+        b: usize,
+        n_blocks: usize,
+        pairs: impl IntoIterator<Item = (usize, usize)>,
+    ) -> Result<Self, SymbolicError> {
         let mut below = vec![Vec::<u32>::new(); n_blocks];
         for (i, j) in pairs {
             if i != j {
@@ -67,7 +79,7 @@ impl BlockSystem {
                 col_ptr.push(row_idx.len() as u32);
             }
         }
-        let perm = block_amd_ordering(b, &below);
+        let perm = block_amd_ordering(b, &below)?;
         let (fwd, inv) = perm;
         let symbolic = factorize_symbolic_cholesky(
             SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx),
@@ -75,14 +87,17 @@ impl BlockSystem {
             SymmetricOrdering::Custom(PermRef::new_checked(&fwd, &inv, n)),
             CholeskySymbolicParams::default(),
         )
-        .expect("symbolic Cholesky of a valid pattern");
+        .map_err(|e| SymbolicError {
+            stage: "symbolic Cholesky",
+            detail: format!("{e:?}"),
+        })?;
         let factor = vec![0.0; symbolic.len_val()];
         let factor_stack = MemBuffer::new(
             symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
         );
         let solve_stack = MemBuffer::new(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
         let values = vec![0.0; row_idx.len()];
-        Self {
+        Ok(Self {
             b,
             n_blocks,
             below,
@@ -94,7 +109,7 @@ impl BlockSystem {
             factor_stack,
             solve_stack,
             factorized: false,
-        }
+        })
     }
 
     /// Number of scalar unknowns.
@@ -195,9 +210,28 @@ impl BlockSystem {
     }
 }
 
+/// AMD order of `n` nodes coupled by `pairs`: `order[i]` is the node eliminated i-th.
+pub fn amd_order(
+    n: usize,
+    pairs: impl IntoIterator<Item = (usize, usize)>,
+) -> Result<Vec<u32>, SymbolicError> {
+    let mut below = vec![Vec::<u32>::new(); n];
+    for (i, j) in pairs {
+        if i != j {
+            let (r, c) = if i > j { (i, j) } else { (j, i) };
+            below[c].push(r as u32);
+        }
+    }
+    for rows in &mut below {
+        rows.sort_unstable();
+        rows.dedup();
+    }
+    Ok(block_amd_ordering(1, &below)?.0)
+}
+
 /// AMD on the block graph, expanded to a scalar permutation that keeps each block's unknowns
 /// together: a sixth of the work of AMD on the scalars, and the supernodes follow the blocks.
-fn block_amd_ordering(b: usize, below: &[Vec<u32>]) -> (Vec<u32>, Vec<u32>) {
+fn block_amd_ordering(b: usize, below: &[Vec<u32>]) -> Result<(Vec<u32>, Vec<u32>), SymbolicError> {
     let nb = below.len();
     let mut col_ptr = Vec::with_capacity(nb + 1);
     let mut row_idx = Vec::new();
@@ -217,7 +251,10 @@ fn block_amd_ordering(b: usize, below: &[Vec<u32>]) -> (Vec<u32>, Vec<u32>) {
         amd::Control::default(),
         MemStack::new(&mut mem),
     )
-    .expect("AMD of a valid pattern");
+    .map_err(|e| SymbolicError {
+        stage: "AMD ordering",
+        detail: format!("{e:?}"),
+    })?;
     let mut fwd = Vec::with_capacity(nb * b);
     for &blk in &bperm {
         fwd.extend((0..b).map(|k| blk * b as u32 + k as u32));
@@ -226,7 +263,7 @@ fn block_amd_ordering(b: usize, below: &[Vec<u32>]) -> (Vec<u32>, Vec<u32>) {
     for (i, &f) in fwd.iter().enumerate() {
         inv[f as usize] = i as u32;
     }
-    (fwd, inv)
+    Ok((fwd, inv))
 }
 
 #[cfg(test)]
@@ -238,7 +275,7 @@ mod tests {
     fn solves_a_block_tridiagonal_system_like_a_dense_solver() {
         // Blocks 0-1-2-3 in a chain plus a "loop" 0-3, each block 3×3.
         let pairs = [(0, 1), (1, 2), (2, 3), (3, 0)];
-        let mut sys = BlockSystem::new(3, 4, pairs);
+        let mut sys = BlockSystem::new(3, 4, pairs).unwrap();
         let mut dense = DMatrix::<f64>::zeros(12, 12);
         let d = Matrix3::new(6.0, 1.0, 0.5, 1.0, 5.0, 0.2, 0.5, 0.2, 7.0);
         for i in 0..4 {
@@ -266,7 +303,7 @@ mod tests {
 
     #[test]
     fn indefinite_matrix_is_reported_not_solved() {
-        let mut sys = BlockSystem::new(3, 2, [(0, 1)]);
+        let mut sys = BlockSystem::new(3, 2, [(0, 1)]).unwrap();
         sys.add_block(0, 0, &Matrix3::identity());
         sys.add_block(1, 1, &(-Matrix3::identity()));
         assert_eq!(sys.factorize(), Err(NotPositiveDefinite));

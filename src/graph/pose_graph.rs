@@ -1,18 +1,18 @@
 //! The pose graph the backend owns: nodes and factors added one at a time, refused when bad,
-//! optimised in batch or incrementally.
-//!
-//! Incremental method (`update`). A new node whose only new factor is one between factor to an
-//! already constrained node is a leaf: the optimum of the grown graph keeps every other node where
-//! it was and puts the leaf at the composition `X_from · Z` (its factor's residual is then zero and
-//! a leaf cannot pull on the rest), so such updates — keyframe odometry — cost a composition, not a
-//! solve, and give the same answer as a full batch solve (checked by a test). Any other new factor
-//! (a loop closure, a target position, a prior, a second factor on the new node) makes `update`
-//! relinearise everything and run Levenberg-Marquardt from the current estimate; the symbolic
-//! factorisation is reused as long as no node or factor was added since the last solve.
+//! optimised in batch (`optimize`, Levenberg-Marquardt to convergence) or incrementally
+//! (`update`, iSAM2-class: see `incremental.rs`). Factors can be removed (a loop found false
+//! later); loops under a Geman-McClure kernel run under graduated non-convexity.
 
-use super::factor::{Factor, Measurement, NodeId, Pose, Refusal};
+use super::connectivity::Components;
+use super::factor::{Factor, NodeId, Pose, Refusal, is_finite_pose, is_unit_quaternion};
+use super::incremental::Incremental;
 use super::linear::BlockSystem;
-use super::solver::{self, SolveReport, SolverParams, Variables};
+use super::robust::Kernel;
+use super::solver::{self, SolveReport, SolverParams, Termination, Variables};
+use nalgebra::Matrix6;
+use std::borrow::Cow;
+
+use super::incremental::IncrementalReport;
 
 /// Counts of refused nodes and factors, by reason.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -21,6 +21,7 @@ pub struct RefusalCounts {
     pub not_unit_quaternion: u64,
     pub not_positive_definite: u64,
     pub missing_node: u64,
+    pub self_edge: u64,
     pub bad_kernel: u64,
 }
 
@@ -31,6 +32,7 @@ impl RefusalCounts {
             Refusal::NotUnitQuaternion => &mut self.not_unit_quaternion,
             Refusal::NotPositiveDefinite => &mut self.not_positive_definite,
             Refusal::MissingNode => &mut self.missing_node,
+            Refusal::SelfEdge => &mut self.self_edge,
             Refusal::BadKernel => &mut self.bad_kernel,
         };
         *c += 1;
@@ -42,41 +44,45 @@ impl RefusalCounts {
             + self.not_unit_quaternion
             + self.not_positive_definite
             + self.missing_node
+            + self.self_edge
             + self.bad_kernel
     }
 }
 
 /// What [`PoseGraph::update`] did.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub enum Update {
-    /// No new factor since the last update.
+    /// No new factor, no removal and no work left over since the last update.
     Nothing,
-    /// Only leaf odometry: this many new nodes placed by composition, nothing else moved.
-    Extended(usize),
-    /// A full relinearisation and solve.
-    Solved(SolveReport),
+    /// An incremental step (see [`IncrementalReport`]).
+    Incremental(IncrementalReport),
 }
 
 struct Cached {
-    /// (nodes, factors, fix generation) when the pattern was built.
-    key: (usize, usize, u64),
+    /// (nodes, factors, fix generation, removal generation) when the pattern was built.
+    key: (usize, usize, u64, u64),
     vars: Variables,
     system: BlockSystem,
 }
 
+/// GNC's continuation factor per step (Yang et al. 2020, §V: μ ← μ / 1.4 for Geman-McClure).
+pub const GNC_FACTOR: f64 = 1.4;
+
 /// SE(3) pose graph of nodes `T_G_I`.
 #[derive(Default)]
 pub struct PoseGraph {
-    poses: Vec<Pose>,
-    fixed: Vec<bool>,
-    factors: Vec<Factor>,
+    pub(super) poses: Vec<Pose>,
+    pub(super) fixed: Vec<bool>,
+    pub(super) factors: Vec<Factor>,
+    pub(super) removed: Vec<bool>,
+    /// GNC's μ per factor (1 for every factor but a Geman-McClure one still in continuation).
+    pub(super) gnc_mu: Vec<f64>,
+    pub(super) components: Components,
     refused: RefusalCounts,
-    /// Nodes that took part in the last solve (or were placed as leaves since).
-    settled: Vec<bool>,
-    /// `factors[..solved]` are accounted for in the current estimate.
-    solved: usize,
     fix_generation: u64,
+    removal_generation: u64,
     cache: Option<Cached>,
+    pub(super) inc: Incremental,
 }
 
 impl PoseGraph {
@@ -84,32 +90,43 @@ impl PoseGraph {
         Self::default()
     }
 
-    /// Adds a node at its initial guess `T_G_I`; refuses (and counts) a non-finite pose.
+    /// Adds a node at its initial guess `T_G_I`; refuses (and counts) a non-finite pose or a
+    /// rotation that is not a unit quaternion.
     pub fn add_node(&mut self, t_g_i: Pose) -> Result<NodeId, Refusal> {
-        let finite = t_g_i.translation.vector.iter().all(|v| v.is_finite())
-            && t_g_i.rotation.coords.iter().all(|v| v.is_finite());
-        if !finite {
-            self.refused.count(Refusal::NonFinite);
-            return Err(Refusal::NonFinite);
+        let check = if !is_finite_pose(&t_g_i) {
+            Err(Refusal::NonFinite)
+        } else if !is_unit_quaternion(&t_g_i) {
+            Err(Refusal::NotUnitQuaternion)
+        } else {
+            Ok(())
+        };
+        if let Err(r) = check {
+            self.refused.count(r);
+            return Err(r);
         }
         self.poses.push(t_g_i);
         self.fixed.push(false);
-        self.settled.push(false);
+        self.components.resize(self.poses.len());
         Ok(NodeId(self.poses.len() - 1))
     }
 
-    /// Holds a node where it is (the gauge: e.g. the first pose).
+    /// Holds a node where it is (the gauge: e.g. the first pose). Fixing a node the incremental
+    /// solver already estimates makes its next update a full re-elimination.
     pub fn fix(&mut self, node: NodeId) -> Result<(), Refusal> {
         let f = self.fixed.get_mut(node.0).ok_or(Refusal::MissingNode)?;
         if !*f {
             *f = true;
             self.fix_generation += 1;
+            self.components.anchor(node.0);
+            if self.inc.is_variable(node.0) {
+                self.inc.request_rebuild();
+            }
         }
         Ok(())
     }
 
-    /// Adds a factor; a bad one (non-finite, not PD, unknown node, bad kernel) is refused and
-    /// counted, and the graph is unchanged.
+    /// Adds a factor; a bad one (non-finite, not PD, unknown node, self-edge, bad kernel) is
+    /// refused and counted, and the graph is unchanged. Returns the factor's index.
     pub fn add_factor(&mut self, factor: Factor) -> Result<usize, Refusal> {
         let check = factor.validate().and_then(|()| {
             let (a, b) = factor.nodes();
@@ -124,8 +141,34 @@ impl PoseGraph {
             self.refused.count(r);
             return Err(r);
         }
+        self.components.add_factor(&factor, true);
+        self.gnc_mu.push(1.0);
         self.factors.push(factor);
+        self.removed.push(false);
         Ok(self.factors.len() - 1)
+    }
+
+    /// Takes a factor out of the graph (a loop found false later). Its index stays taken; it no
+    /// longer counts in [`PoseGraph::error`], `optimize` or `update`. Returns false when there
+    /// is no such factor or it was removed already.
+    pub fn remove_factor(&mut self, index: usize) -> bool {
+        if self.removed.get(index).is_none_or(|&r| r) {
+            return false;
+        }
+        self.removed[index] = true;
+        self.removal_generation += 1;
+        // Removal may split a component from its anchor: rebuild the search.
+        let mut components = Components::of(self.poses.len(), &self.fixed, &[], true);
+        for (f, _) in self.active_factors() {
+            components.add_factor(f, true);
+        }
+        self.components = components;
+        self.inc.factor_removed(index, &self.factors[index], &self.fixed);
+        true
+    }
+
+    pub fn is_removed(&self, index: usize) -> bool {
+        self.removed.get(index).copied().unwrap_or(false)
     }
 
     pub fn len(&self) -> usize {
@@ -136,8 +179,18 @@ impl PoseGraph {
         self.poses.is_empty()
     }
 
+    /// Every factor added, removed ones included (see [`PoseGraph::is_removed`]), by index.
     pub fn factors(&self) -> &[Factor] {
         &self.factors
+    }
+
+    /// The factors still in the graph, with their indices.
+    pub fn active_factors(&self) -> impl Iterator<Item = (&Factor, usize)> {
+        self.factors
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !self.removed[*i])
+            .map(|(i, f)| (f, i))
     }
 
     pub fn poses(&self) -> &[Pose] {
@@ -153,103 +206,210 @@ impl PoseGraph {
         self.poses.get(node.0).copied()
     }
 
-    /// Replaces every pose (an initialisation); `poses.len()` must equal the node count.
+    /// Replaces every pose (an initialisation); `poses.len()` must equal the node count. The
+    /// next incremental update re-linearises and re-eliminates everything from them.
     pub fn set_poses(&mut self, poses: &[Pose]) {
         assert_eq!(poses.len(), self.poses.len(), "one pose per node");
         self.poses.copy_from_slice(poses);
+        self.inc.request_rebuild();
     }
 
     pub fn refusals(&self) -> RefusalCounts {
         self.refused
     }
 
-    /// `Σ ½ ρ(rᵀΩr)` at the current estimate.
-    pub fn error(&self) -> f64 {
-        solver::total_error(&self.poses, &self.factors)
+    /// The kernel a factor is solved under now (GNC's continuation applied).
+    pub(super) fn effective_kernel(&self, index: usize) -> Kernel {
+        self.factors[index].kernel.scaled(self.gnc_mu[index])
     }
 
-    /// Batch optimisation of every node from the current estimate.
-    pub fn optimize(&mut self, params: &SolverParams) -> SolveReport {
-        let key = (self.poses.len(), self.factors.len(), self.fix_generation);
-        if self.cache.as_ref().is_none_or(|c| c.key != key) {
-            let vars = Variables::new(self.poses.len(), &self.fixed, &self.factors);
-            let system = vars.system(&self.factors);
-            self.cache = Some(Cached { key, vars, system });
+    /// The factors as the solver sees them: active ones, GNC's scale applied.
+    fn solver_factors(&self) -> Cow<'_, [Factor]> {
+        let plain = !self.removed.iter().any(|&r| r) && self.gnc_mu.iter().all(|&m| m == 1.0);
+        if plain {
+            return Cow::Borrowed(&self.factors);
         }
-        let cache = self.cache.as_mut().expect("built above");
-        let report = solver::optimize(
-            &mut self.poses,
-            &self.factors,
-            &cache.vars,
-            &mut cache.system,
-            params,
-        );
-        self.solved = self.factors.len();
-        for f in &self.factors {
-            let (a, b) = f.nodes();
-            self.settled[a.0] = true;
-            if let Some(b) = b {
-                self.settled[b.0] = true;
+        Cow::Owned(
+            self.active_factors()
+                .map(|(f, i)| f.clone().with_kernel(self.effective_kernel(i)))
+                .collect(),
+        )
+    }
+
+    /// `Σ ½ ρ(rᵀΩr)` over the active factors at the current estimate, each under its own kernel
+    /// (GNC's final one, not its continuation).
+    pub fn error(&self) -> f64 {
+        self.active_factors().map(|(f, _)| f.error(&self.poses)).sum()
+    }
+
+    /// The robust weight `ρ'(rᵀΩr)` of a factor at the current estimate (1 for plain least
+    /// squares; a loop under Geman-McClure near 0 has been switched off). `None` for no such or a
+    /// removed factor.
+    pub fn weight(&self, index: usize) -> Option<f64> {
+        if self.removed.get(index).is_none_or(|&r| r) {
+            return None;
+        }
+        let f = &self.factors[index];
+        let r = f.residual(&self.poses);
+        Some(self.effective_kernel(index).weight(r.dot(&(f.information * r))))
+    }
+
+    /// `(index, weight)` of every active factor that has a robust kernel.
+    pub fn robust_weights(&self) -> Vec<(usize, f64)> {
+        self.active_factors()
+            .filter(|(f, _)| f.kernel != Kernel::None)
+            .filter_map(|(_, i)| Some((i, self.weight(i)?)))
+            .collect()
+    }
+
+    /// Batch optimisation of every node from the current estimate. Geman-McClure factors run
+    /// under GNC: LM at each μ of the continuation, from μ₀ = 2 s / c² (Yang et al.) down to 1.
+    pub fn optimize(&mut self, params: &SolverParams) -> SolveReport {
+        let initial_error = self.error();
+        let mut report = SolveReport {
+            initial_error,
+            final_error: initial_error,
+            iterations: 0,
+            termination: Termination::NoVariables,
+        };
+        let active: Vec<Factor> = self.active_factors().map(|(f, _)| f.clone()).collect();
+        let mut comps = Components::of(self.poses.len(), &self.fixed, &active, true);
+        let vars = Variables::new(self.poses.len(), &self.fixed, &active);
+        if vars.nodes.iter().any(|&n| !comps.is_anchored(n)) {
+            report.termination = Termination::NotConnected;
+            return report;
+        }
+        for i in 0..self.factors.len() {
+            self.gnc_mu[i] = self.gnc_start(i);
+        }
+        loop {
+            let r = self.optimize_once(params);
+            report.iterations += r.iterations;
+            report.termination = r.termination;
+            let mut more = false;
+            for m in self.gnc_mu.iter_mut() {
+                if *m > 1.0 {
+                    *m = (*m / GNC_FACTOR).max(1.0);
+                    more = true;
+                }
+            }
+            if !more || !matches!(r.termination, Termination::Converged) {
+                break;
             }
         }
+        report.final_error = self.error();
+        self.inc.request_rebuild();
         report
     }
 
-    /// Brings the estimate up to date with the factors added since the last update (see the
-    /// module comment for the method).
-    pub fn update(&mut self, params: &SolverParams) -> Update {
-        if self.solved == self.factors.len() {
-            return Update::Nothing;
+    /// GNC's μ₀ for a Geman-McClure factor at the current estimate (1 for any other).
+    pub(super) fn gnc_start(&self, index: usize) -> f64 {
+        let f = &self.factors[index];
+        match f.kernel {
+            Kernel::GemanMcClure(c) if !self.removed[index] => {
+                let r = f.residual(&self.poses);
+                (2.0 * r.dot(&(f.information * r)) / (c * c)).max(1.0)
+            }
+            _ => 1.0,
         }
-        match self.leaf_chain() {
-            Some(leaves) => {
-                for &(factor, from_is_leaf) in &leaves {
-                    self.place_leaf(factor, from_is_leaf);
+    }
+
+    fn optimize_once(&mut self, params: &SolverParams) -> SolveReport {
+        let key = (
+            self.poses.len(),
+            self.factors.len(),
+            self.fix_generation,
+            self.removal_generation,
+        );
+        let factors = self.solver_factors().into_owned();
+        if self.cache.as_ref().is_none_or(|c| c.key != key) {
+            let vars = Variables::new(self.poses.len(), &self.fixed, &factors);
+            let system = match vars.system(&factors) {
+                Ok(s) => s,
+                Err(_) => {
+                    let e = self.error();
+                    return SolveReport {
+                        initial_error: e,
+                        final_error: e,
+                        iterations: 0,
+                        termination: Termination::SymbolicFailed,
+                    };
                 }
-                self.solved = self.factors.len();
-                Update::Extended(leaves.len())
-            }
-            None => Update::Solved(self.optimize(params)),
+            };
+            self.cache = Some(Cached { key, vars, system });
         }
+        let cache = self.cache.as_mut().expect("built above");
+        solver::optimize(
+            &mut self.poses,
+            &factors,
+            &cache.vars,
+            &mut cache.system,
+            params,
+        )
     }
 
-    /// The pending factors as a tree of leaves (factor index, whether its `from` is the leaf), or
-    /// `None` when any of them is not a leaf. Taken in order, each must be a between factor with
-    /// exactly one end already settled; that is enough: a later factor touching a placed leaf
-    /// again with its other end settled, or a unary factor on it, fails the same test.
-    fn leaf_chain(&self) -> Option<Vec<(usize, bool)>> {
-        let mut placed = std::collections::HashSet::<usize>::new();
-        let mut leaves = Vec::with_capacity(self.factors.len() - self.solved);
-        for k in self.solved..self.factors.len() {
-            let Measurement::Between { from, to, .. } = self.factors[k].measurement else {
-                return None;
-            };
-            let settled = |n: NodeId| self.settled[n.0] || self.fixed[n.0] || placed.contains(&n.0);
-            let from_is_leaf = match (settled(from), settled(to)) {
-                (true, false) => false,
-                (false, true) => true,
-                _ => return None,
-            };
-            placed.insert(if from_is_leaf { from.0 } else { to.0 });
-            leaves.push((k, from_is_leaf));
-        }
-        Some(leaves)
+    /// Brings the estimate up to date with the factors added or removed since the last update:
+    /// iSAM2-class incremental smoothing (see `incremental.rs`) under
+    /// `params.incremental`.
+    pub fn update(&mut self, params: &SolverParams) -> Update {
+        super::incremental::update(self, &params.incremental)
     }
 
-    fn place_leaf(&mut self, k: usize, from_is_leaf: bool) {
-        if let Measurement::Between {
-            from,
-            to,
-            t_from_to,
-        } = self.factors[k].measurement
-        {
-            if from_is_leaf {
-                self.poses[from.0] = self.poses[to.0] * t_from_to.inverse();
-                self.settled[from.0] = true;
-            } else {
-                self.poses[to.0] = self.poses[from.0] * t_from_to;
-                self.settled[to.0] = true;
+    /// Marginal covariance of a node's pose in its tangent (translation first, as the factors'
+    /// information), as of the last [`PoseGraph::update`]; `None` for a fixed node or one the
+    /// incremental solver does not estimate (yet).
+    pub fn marginal_covariance(&self, node: NodeId) -> Option<Matrix6<f64>> {
+        let m = self.inc.tree.marginal(&[u32::try_from(node.0).ok()?])?;
+        Some(m.fixed_view::<6, 6>(0, 0).into_owned())
+    }
+
+    /// The same marginal as [`PoseGraph::marginal_covariance`] by the batch route: the whole
+    /// information matrix at the incremental solver's linearisation points, factorised sparse,
+    /// six columns of its inverse solved. O(graph) per call: a reference, not for every update.
+    pub fn batch_marginal_covariance(&self, node: NodeId) -> Option<Matrix6<f64>> {
+        if !self.inc.is_variable(node.0) {
+            return None;
+        }
+        let theta: Vec<Pose> = (0..self.poses.len())
+            .map(|n| self.inc.linearization_point(n).unwrap_or(self.poses[n]))
+            .collect();
+        let factors: Vec<Factor> = self
+            .active_factors()
+            .map(|(f, i)| f.clone().with_kernel(self.effective_kernel(i)))
+            .filter(|f| {
+                let (a, b) = f.nodes();
+                std::iter::once(a).chain(b).all(|n| self.fixed[n.0] || self.inc.is_variable(n.0))
+            })
+            .collect();
+        let vars = Variables::new(self.poses.len(), &self.fixed, &factors);
+        let mut sys = vars.system(&factors).ok()?;
+        let mut g = vec![0.0; vars.nodes.len() * 6];
+        solver::linearize(&theta, &factors, &vars, &mut sys, &mut g);
+        sys.factorize().ok()?;
+        let v = vars.var_of[node.0]? as usize;
+        let mut out = Matrix6::zeros();
+        for k in 0..6 {
+            let mut col = vec![0.0; g.len()];
+            col[6 * v + k] = 1.0;
+            sys.solve_in_place(&mut col);
+            for r in 0..6 {
+                out[(r, k)] = col[6 * v + r];
             }
         }
+        Some((out + out.transpose()) * 0.5)
+    }
+
+    /// Joint marginal covariance of two nodes (12×12: `a`'s block first), as of the last update.
+    pub fn joint_marginal_covariance(
+        &self,
+        a: NodeId,
+        b: NodeId,
+    ) -> Option<nalgebra::SMatrix<f64, 12, 12>> {
+        let nodes = [u32::try_from(a.0).ok()?, u32::try_from(b.0).ok()?];
+        if a == b {
+            return None;
+        }
+        let m = self.inc.tree.marginal(&nodes)?;
+        Some(m.fixed_view::<12, 12>(0, 0).into_owned())
     }
 }

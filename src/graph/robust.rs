@@ -13,6 +13,12 @@ pub enum Kernel {
     Huber(f64),
     /// Cauchy (Lorentzian) with scale `k`: `ρ(s) = k² ln(1 + s/k²)`.
     Cauchy(f64),
+    /// Geman-McClure with scale `c`: `ρ(s) = c² s / (c² + s)`. It is what switchable constraints
+    /// (Sünderhauf & Protzel 2012) become once the switch variable is eliminated (Black &
+    /// Rangarajan's duality): the optimal switch is `c² / (c² + s)` and the weight its square.
+    /// [`super::PoseGraph`] runs it under graduated non-convexity (Yang et al. 2020): the scale
+    /// starts at `c √μ` with μ large enough to make the loop convex and shrinks to `c`.
+    GemanMcClure(f64),
 }
 
 impl Kernel {
@@ -20,7 +26,9 @@ impl Kernel {
     pub fn is_valid(&self) -> bool {
         match *self {
             Kernel::None => true,
-            Kernel::Huber(k) | Kernel::Cauchy(k) => k.is_finite() && k > 0.0,
+            Kernel::Huber(k) | Kernel::Cauchy(k) | Kernel::GemanMcClure(k) => {
+                k.is_finite() && k > 0.0
+            }
         }
     }
 
@@ -33,6 +41,7 @@ impl Kernel {
                 if r <= k { s } else { 2.0 * k * r - k * k }
             }
             Kernel::Cauchy(k) => k * k * (s / (k * k)).ln_1p(),
+            Kernel::GemanMcClure(c) => c * c * s / (c * c + s),
         }
     }
 
@@ -45,6 +54,19 @@ impl Kernel {
                 if r <= k { 1.0 } else { k / r }
             }
             Kernel::Cauchy(k) => 1.0 / (1.0 + s / (k * k)),
+            Kernel::GemanMcClure(c) => {
+                let a = c * c / (c * c + s);
+                a * a
+            }
+        }
+    }
+
+    /// The same kernel with its scale multiplied by `√μ` (GNC's continuation; μ = 1 is the
+    /// kernel itself).
+    pub fn scaled(&self, mu: f64) -> Kernel {
+        match *self {
+            Kernel::GemanMcClure(c) => Kernel::GemanMcClure(c * mu.sqrt()),
+            k => k,
         }
     }
 }
@@ -55,7 +77,12 @@ mod tests {
 
     #[test]
     fn weight_is_the_derivative_of_rho() {
-        for kernel in [Kernel::None, Kernel::Huber(1.345), Kernel::Cauchy(2.0)] {
+        for kernel in [
+            Kernel::None,
+            Kernel::Huber(1.345),
+            Kernel::Cauchy(2.0),
+            Kernel::GemanMcClure(3.0),
+        ] {
             for s in [0.01, 0.5, 1.0, 3.0, 25.0, 1e4] {
                 let h = 1e-6 * s;
                 let num = (kernel.rho(s + h) - kernel.rho(s - h)) / (2.0 * h);

@@ -7,7 +7,7 @@
 //! after 100 iterations.
 
 use super::factor::{Factor, Pose};
-use super::linear::BlockSystem;
+use super::linear::{BlockSystem, SymbolicError};
 use crate::math::se3;
 use nalgebra::{Matrix6, Vector6};
 
@@ -30,6 +30,8 @@ pub struct SolverParams {
     pub lambda_upper_bound: f64,
     pub lambda_lower_bound: f64,
     pub min_model_fidelity: f64,
+    /// The incremental solver's knobs (`PoseGraph::update`).
+    pub incremental: super::incremental::IncrementalParams,
 }
 
 impl Default for SolverParams {
@@ -44,6 +46,7 @@ impl Default for SolverParams {
             lambda_upper_bound: 1e5,
             lambda_lower_bound: 0.0,
             min_model_fidelity: 1e-3,
+            incremental: Default::default(),
         }
     }
 }
@@ -60,6 +63,14 @@ pub enum Termination {
     LambdaUpperBound,
     /// Gauss-Newton: `H` was not positive definite (an unconstrained direction).
     NotPositiveDefinite,
+    /// Gauss-Newton: the step raised the error (or made it non-finite); the estimate is the one
+    /// before that step.
+    StepRejected,
+    /// Some variable is in a component of the factor graph with no fixed node and no unary
+    /// factor (its gauge is free); nothing was changed.
+    NotConnected,
+    /// faer could not order or analyse the sparsity pattern; nothing was changed.
+    SymbolicFailed,
     /// Nothing to optimise (every node fixed or unconstrained).
     NoVariables,
 }
@@ -108,7 +119,7 @@ impl Variables {
     }
 
     /// The pattern of `H`: a block per variable, a coupling per between factor of two variables.
-    pub fn system(&self, factors: &[Factor]) -> BlockSystem {
+    pub fn system(&self, factors: &[Factor]) -> Result<BlockSystem, SymbolicError> {
         let pairs = factors.iter().filter_map(|f| match f.nodes() {
             (a, Some(b)) => Some((self.var_of[a.0]?, self.var_of[b.0]?)),
             _ => None,
@@ -122,7 +133,7 @@ impl Variables {
 }
 
 /// Builds `H = Σ w JᵀΩJ` and `g = Σ w JᵀΩr` at `poses`; returns the linearised error at δ = 0.
-fn linearize(
+pub(super) fn linearize(
     poses: &[Pose],
     factors: &[Factor],
     vars: &Variables,
@@ -219,9 +230,13 @@ pub fn optimize(
                 solve_step(sys, &g, &mut delta);
                 retract(poses, vars, &delta, &mut trial);
                 let e = total_error(&trial, factors);
-                if e.is_finite() && e < error {
+                // GTSAM's Gauss-Newton iterates count every step, taken or not.
+                report.iterations += 1;
+                if e.is_finite() && e <= error {
                     poses.copy_from_slice(&trial);
                     error = e;
+                } else {
+                    stop = Some(Termination::StepRejected);
                 }
             }
             Method::LevenbergMarquardt => {
@@ -243,10 +258,12 @@ pub fn optimize(
                             let e = total_error(&trial, factors);
                             if e.is_finite() {
                                 let decrease = error - e;
+                                // With no predicted decrease the fidelity is meaningless: the step
+                                // is taken only if the error does not rise.
                                 accepted = if model_decrease > f64::EPSILON * error0 {
                                     decrease / model_decrease > params.min_model_fidelity
                                 } else {
-                                    true
+                                    decrease >= 0.0
                                 };
                                 no_change = decrease.abs() < params.relative_error_tol * error;
                                 if accepted {
@@ -258,6 +275,9 @@ pub fn optimize(
                     }
                     if accepted {
                         lambda = (lambda / params.lambda_factor).max(params.lambda_lower_bound);
+                        // GTSAM's LM counts an iteration per step taken (`decreaseLambda`), not
+                        // per linearisation: a last search that finds no step adds none.
+                        report.iterations += 1;
                         break;
                     }
                     if no_change {
@@ -271,7 +291,6 @@ pub fn optimize(
                 }
             }
         }
-        report.iterations += 1;
         if let Some(t) = stop {
             report.termination = t;
             break;
