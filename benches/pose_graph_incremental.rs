@@ -17,7 +17,7 @@
 
 use minenav::graph::{Factor, Kernel, NodeId, Pose, PoseGraph, SolverParams, Update};
 use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use std::fmt::Write as _;
 use std::time::Instant;

@@ -8,7 +8,7 @@ use minenav::graph::{
 };
 use minenav::math::se3;
 use nalgebra::{DMatrix, Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn info(sigma_t: f64, sigma_r: f64) -> Matrix6<f64> {

@@ -155,9 +155,12 @@ impl Incremental {
         self.gnc_live.retain(|&f| f as usize != index);
     }
 
-    fn grow(&mut self, n_nodes: usize, n_factors: usize) {
+    /// Room for new nodes and factors; a new node's θ is its pose (a fixed node's for good).
+    fn grow(&mut self, poses: &[Pose], n_factors: usize) {
+        let n_nodes = poses.len();
         self.tree.resize(n_nodes);
-        self.theta.resize(n_nodes, Pose::identity());
+        let old = self.theta.len();
+        self.theta.extend_from_slice(&poses[old..]);
         self.delta.resize(n_nodes, Vector6::zeros());
         self.is_var.resize(n_nodes, false);
         self.var_factors.resize_with(n_nodes, Vec::new);
@@ -235,7 +238,7 @@ fn inf_norm(v: &Vector6<f64>) -> f64 {
 pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
     let t0 = Instant::now();
     let n_nodes = g.poses.len();
-    g.inc.grow(n_nodes, g.factors.len());
+    g.inc.grow(&g.poses, g.factors.len());
     if g.inc.rebuild {
         let mut inc = std::mem::take(&mut g.inc);
         inc.reset(g);
@@ -307,7 +310,7 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
 }
 
 /// One relinearise-eliminate-solve pass; `Ok(true)` when another pass could still move the
-/// estimate (some variable was relinearised).
+/// estimate (a step solved in this pass reaches the relinearisation threshold).
 fn step(
     g: &mut PoseGraph,
     p: &IncrementalParams,
@@ -552,7 +555,11 @@ fn step(
         stack.extend(g.inc.tree.children[v as usize].iter().copied());
     }
     report.backsubstituted += solved;
-    Ok(!relin.is_empty())
+    // Another pass moves the estimate only if some step still reaches the threshold.
+    let threshold = p.relinearize_threshold;
+    Ok(changed
+        .iter()
+        .any(|&v| inf_norm(&g.inc.delta[v as usize]) >= threshold))
 }
 
 /// Solves one variable's step and updates its pose; notes it in `changed` when it moved more
