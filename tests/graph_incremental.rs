@@ -349,3 +349,54 @@ fn gnc_switches_off_known_outlier_loops() {
         .fold(1.0, f64::min);
     assert!(good_min > 0.5, "a correct loop was switched off: {good_min}");
 }
+
+#[test]
+fn gnc_in_the_incremental_solver_switches_off_outlier_loops_as_they_arrive() {
+    let kernel = Kernel::GemanMcClure(22.46f64.sqrt());
+    let run = |wrong: bool| {
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        // The wrong loops draw from their own stream: both runs get the same odometry.
+        let mut rng_bad = ChaCha8Rng::seed_from_u64(34);
+        let mut g = PoseGraph::new();
+        g.add_node(truth(0)).unwrap();
+        g.fix(NodeId(0)).unwrap();
+        let params = SolverParams::default();
+        let mut bad = Vec::new();
+        for k in 1..200 {
+            let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
+            g.add_node(Pose::identity()).unwrap();
+            g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.02, 0.005)))
+                .unwrap();
+            if k % 25 == 0 {
+                let zl = truth(k - 25).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
+                let f = Factor::between(NodeId(k - 25), NodeId(k), zl, info(0.02, 0.005));
+                g.add_factor(f.with_kernel(kernel)).unwrap();
+            }
+            if wrong && k % 25 == 12 && k > 30 {
+                // A false place recognition: the measurement of a true loop, the wrong node.
+                let zl = truth(k - 25).inverse() * truth(k) * noise(&mut rng_bad, 0.02, 0.005);
+                let i = rng_bad.random_range(0..k - 30);
+                let f = Factor::between(NodeId(i), NodeId(k), zl, info(0.02, 0.005));
+                bad.push(g.add_factor(f.with_kernel(kernel)).unwrap());
+            }
+            ok(g.update(&params));
+        }
+        // GNC's continuation goes on at each update with nothing new until every μ is 1.
+        for _ in 0..100 {
+            if matches!(g.update(&params), Update::Nothing) {
+                break;
+            }
+        }
+        assert!(matches!(g.update(&params), Update::Nothing));
+        (g, bad)
+    };
+    let (clean, _) = run(false);
+    let (dirty, bad) = run(true);
+    assert!(bad.len() >= 5);
+    let (a_clean, a_dirty) = (ape(&clean), ape(&dirty));
+    assert!(a_dirty < 1.05 * a_clean + 1e-3, "APE {a_dirty} with outliers vs {a_clean}");
+    for &f in &bad {
+        let w = dirty.weight(f).unwrap();
+        assert!(w < 0.1, "wrong loop {f}: weight {w}");
+    }
+}

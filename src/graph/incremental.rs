@@ -29,6 +29,10 @@ use std::time::{Duration, Instant};
 
 pub use super::bayes_tree::BayesTree;
 
+/// Passes an update may spend on GNC's continuation: from μ₀ = 2 s / c² down by 1.4 per pass,
+/// 100 passes cover μ₀ up to 1.4¹⁰⁰ (a residual 10⁷ σ off).
+const MAX_GNC_PASSES: usize = 100;
+
 /// Knobs of the incremental solver; the defaults are GTSAM's `ISAM2Params` where it has one.
 #[derive(Clone, Debug)]
 pub struct IncrementalParams {
@@ -39,6 +43,10 @@ pub struct IncrementalParams {
     /// Back-substitute into a subtree only when a separator variable moved more than this
     /// (GTSAM's `wildfireThreshold`: 0.001).
     pub wildfire_threshold: f64,
+    /// After a GNC continuation the update keeps relinearising down to this `|Δ|∞` (rad or m):
+    /// the continuation moves the graph by more than one linearisation can follow. Ours (GTSAM
+    /// has no GNC); set to the wildfire threshold.
+    pub gnc_relinearize_threshold: f64,
     /// Relinearise-and-solve passes per update (GTSAM: 1, one Gauss-Newton step). More passes
     /// stop early once no variable reaches the relinearisation threshold.
     pub iterations: usize,
@@ -59,6 +67,7 @@ impl Default for IncrementalParams {
             relinearize_threshold: 0.1,
             relinearize_skip: 10,
             wildfire_threshold: 0.001,
+            gnc_relinearize_threshold: 0.001,
             iterations: 1,
             time_budget: None,
             reorder_fill_ratio: 2.0,
@@ -94,6 +103,9 @@ pub struct IncrementalReport {
     pub full_reorder: bool,
     /// The time budget stopped relinearisation or back-substitution: the rest is done next time.
     pub deferred: bool,
+    /// New factors the solver could not take (see [`PoseGraph::rejected`]): they are out of the
+    /// graph as if removed.
+    pub rejected: Vec<usize>,
     /// The newest estimated node and its marginal covariance (`newest_marginal`).
     pub newest_marginal: Option<(NodeId, Matrix6<f64>)>,
 }
@@ -287,16 +299,49 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
         backsubstituted: 0,
         full_reorder: false,
         deferred: false,
+        rejected: Vec::new(),
         newest_marginal: None,
     };
-    for pass in 0..p.iterations.max(1) {
+    let mut pass = 0;
+    let had_gnc = !g.inc.gnc_live.is_empty() || new_gm(g, &new);
+    let mut ran_gnc = false;
+    loop {
         let first = pass == 0;
         let factors = if first { std::mem::take(&mut new) } else { Vec::new() };
-        match step(g, p, t0, factors, first, &mut report) {
-            Ok(more) if more => {}
-            _ => break,
-        }
-        if p.time_budget.is_some_and(|b| t0.elapsed() >= b) {
+        let threshold = if ran_gnc {
+            p.gnc_relinearize_threshold
+        } else {
+            p.relinearize_threshold
+        };
+        let more = match step(g, p, t0, factors.clone(), first, threshold, &mut report) {
+            Ok(more) => more,
+            Err(()) if first && !factors.is_empty() => {
+                // The solver cannot take some new factor (e.g. so strong and so far off that its
+                // block is numerically indefinite): add them one at a time and reject the ones
+                // that fail, so one bad factor does not hold back the rest.
+                let failed = report.status;
+                g.inc.pending.retain(|f| !factors.contains(f));
+                for &f in &factors {
+                    if step(g, p, t0, vec![f], true, threshold, &mut report).is_err() {
+                        g.inc.pending.retain(|&x| x != f);
+                        g.reject_factor(f as usize);
+                        report.rejected.push(f as usize);
+                    }
+                }
+                report.status = if report.rejected.is_empty() { failed } else { IncrementalStatus::Ok };
+                false
+            }
+            Err(()) => break,
+        };
+        pass += 1;
+        // GNC's continuation runs to its end inside the update that brought the loop, and the
+        // update then relinearises until no step reaches the threshold (the continuation moves
+        // the graph far from where its loops were first linearised).
+        let gnc = !g.inc.gnc_live.is_empty();
+        ran_gnc |= gnc || had_gnc;
+        let limit = if ran_gnc { MAX_GNC_PASSES } else { p.iterations.max(1) };
+        let again = (more || gnc) && pass < limit;
+        if !again || p.time_budget.is_some_and(|b| t0.elapsed() >= b) {
             break;
         }
     }
@@ -309,6 +354,12 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
     Update::Incremental(report)
 }
 
+/// Whether any of the new factors is a Geman-McClure one (GNC will run).
+fn new_gm(g: &PoseGraph, new: &[u32]) -> bool {
+    new.iter()
+        .any(|&f| matches!(g.factors[f as usize].kernel, Kernel::GemanMcClure(_)))
+}
+
 /// One relinearise-eliminate-solve pass; `Ok(true)` when another pass could still move the
 /// estimate (a step solved in this pass reaches the relinearisation threshold).
 fn step(
@@ -317,6 +368,7 @@ fn step(
     t0: Instant,
     new: Vec<u32>,
     first: bool,
+    threshold: f64,
     report: &mut IncrementalReport,
 ) -> Result<bool, ()> {
     let over_budget = |t: Instant| p.time_budget.is_some_and(|b| t.elapsed() >= b);
@@ -351,32 +403,40 @@ fn step(
         }
     }
     let mut relin_factors: HashSet<u32> = new.iter().copied().collect();
+    let mut forced_relin: HashSet<u32> = HashSet::new();
     if first {
-        for n in std::mem::take(&mut g.inc.dirty) {
+        for &n in &g.inc.dirty {
             if g.inc.is_var[n as usize] {
                 marked.insert(n);
             }
         }
-        // GNC: each update is one step of the continuation for every loop still in it.
-        let mut live = std::mem::take(&mut g.inc.gnc_live);
-        live.retain(|&f| {
-            let m = &mut g.gnc_mu[f as usize];
-            *m = (*m / super::pose_graph::GNC_FACTOR).max(1.0);
-            relin_factors.insert(f);
-            marked.extend(var_nodes(&g.factors[f as usize], &g.fixed));
-            *m > 1.0
-        });
-        g.inc.gnc_live = live;
     }
+    // GNC: each pass is one step of the continuation for every loop still in it, its weight
+    // taken at the current estimate (its variables relinearised).
+    let mut live = std::mem::take(&mut g.inc.gnc_live);
+    live.retain(|&f| {
+        let m = &mut g.gnc_mu[f as usize];
+        *m = (*m / super::pose_graph::GNC_FACTOR).max(1.0);
+        relin_factors.insert(f);
+        for n in var_nodes(&g.factors[f as usize], &g.fixed) {
+            marked.insert(n);
+            forced_relin.insert(n);
+        }
+        *m > 1.0
+    });
+    g.inc.gnc_live = live;
     // Fluid relinearisation, largest steps first while the budget lasts.
     let mut relin: Vec<(u32, Pose, Vector6<f64>)> = Vec::new();
-    let due = !first || g.inc.relin_left || g.inc.updates % p.relinearize_skip.max(1) as u64 == 0;
+    let due = !first
+        || g.inc.relin_left
+        || !forced_relin.is_empty()
+        || g.inc.updates % p.relinearize_skip.max(1) as u64 == 0;
     if due {
         g.inc.relin_left = false;
         let mut cands: Vec<(f64, u32)> = (0..g.poses.len())
             .filter(|&n| g.inc.is_var[n])
             .map(|n| (inf_norm(&g.inc.delta[n]), n as u32))
-            .filter(|&(d, _)| d >= p.relinearize_threshold && d > 0.0)
+            .filter(|&(d, n)| (d >= threshold || forced_relin.contains(&n)) && d > 0.0)
             .collect();
         cands.sort_by(|a, b| b.0.total_cmp(&a.0));
         let mut estimate: HashSet<u32> = HashSet::new();
@@ -496,6 +556,9 @@ fn step(
         }
     };
     commit(g, &top, conds, &orphans);
+    if first {
+        g.inc.dirty.clear();
+    }
     for (f, h) in fresh {
         g.inc.lin[f as usize] = h;
     }
@@ -556,7 +619,6 @@ fn step(
     }
     report.backsubstituted += solved;
     // Another pass moves the estimate only if some step still reaches the threshold.
-    let threshold = p.relinearize_threshold;
     Ok(changed
         .iter()
         .any(|&v| inf_norm(&g.inc.delta[v as usize]) >= threshold))

@@ -79,6 +79,7 @@ pub struct PoseGraph {
     pub(super) gnc_mu: Vec<f64>,
     pub(super) components: Components,
     refused: RefusalCounts,
+    rejected: u64,
     fix_generation: u64,
     removal_generation: u64,
     cache: Option<Cached>,
@@ -165,6 +166,18 @@ impl PoseGraph {
         self.components = components;
         self.inc.factor_removed(index, &self.factors[index], &self.fixed);
         true
+    }
+
+    /// Takes out a factor the incremental solver could not eliminate, and counts it.
+    pub(super) fn reject_factor(&mut self, index: usize) {
+        self.removed[index] = true;
+        self.removal_generation += 1;
+        self.rejected += 1;
+    }
+
+    /// Factors the incremental solver took out because their elimination failed.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
     }
 
     pub fn is_removed(&self, index: usize) -> bool {
@@ -263,7 +276,8 @@ impl PoseGraph {
     }
 
     /// Batch optimisation of every node from the current estimate. Geman-McClure factors run
-    /// under GNC: LM at each μ of the continuation, from μ₀ = 2 s / c² (Yang et al.) down to 1.
+    /// under GNC: LM at each μ of the continuation, from μ₀ = 2 max(s) / c² (Yang et al.) down
+    /// to 1, μ divided by 1.4 each time; `iterations` sums the LM iterations of all of them.
     pub fn optimize(&mut self, params: &SolverParams) -> SolveReport {
         let initial_error = self.error();
         let mut report = SolveReport {
@@ -279,8 +293,13 @@ impl PoseGraph {
             report.termination = Termination::NotConnected;
             return report;
         }
+        // Yang et al.'s μ₀ = 2 max(s) / c², one μ for every Geman-McClure factor.
+        let mu0 = (0..self.factors.len())
+            .map(|i| self.gnc_start(i))
+            .fold(1.0, f64::max);
         for i in 0..self.factors.len() {
-            self.gnc_mu[i] = self.gnc_start(i);
+            let gm = matches!(self.factors[i].kernel, Kernel::GemanMcClure(_));
+            self.gnc_mu[i] = if gm { mu0 } else { 1.0 };
         }
         loop {
             let r = self.optimize_once(params);
@@ -293,7 +312,14 @@ impl PoseGraph {
                     more = true;
                 }
             }
-            if !more || !matches!(r.termination, Termination::Converged) {
+            let failed = matches!(
+                r.termination,
+                Termination::NotPositiveDefinite
+                    | Termination::SymbolicFailed
+                    | Termination::NotConnected
+                    | Termination::NoVariables
+            );
+            if !more || failed {
                 break;
             }
         }
