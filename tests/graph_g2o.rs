@@ -178,3 +178,78 @@ fn cli_prints_gtsam_convention_errors_and_writes_the_result() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && err.contains("bad.g2o:2"), "{err}");
 }
+
+#[test]
+fn cli_incremental_feeds_vertices_one_at_a_time_and_reaches_the_batch_error() {
+    let run = Command::new(env!("CARGO_BIN_EXE_minenav"))
+        .args(["graph", "solve", "--incremental", "--json"])
+        .arg(data("smallGrid3D.g2o"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    for key in ["updates", "median_update_ms", "p99_update_ms", "max_update_ms", "final_error", "seconds"] {
+        assert!(j[key].is_number(), "{key} missing: {j}");
+    }
+    assert_eq!(j["updates"].as_u64(), Some(125));
+    assert_eq!(j["failed_updates"].as_u64(), Some(0));
+    let (median, p99, max) = (
+        j["median_update_ms"].as_f64().unwrap(),
+        j["p99_update_ms"].as_f64().unwrap(),
+        j["max_update_ms"].as_f64().unwrap(),
+    );
+    assert!(median <= p99 && p99 <= max, "{j}");
+    // GTSAM's batch optimum of this file is 517.9253 (SOURCES.md); one Gauss-Newton step per
+    // vertex gets within a few per cent of it.
+    let fin = j["final_error"].as_f64().unwrap();
+    assert!(fin.is_finite() && fin < 517.9253 * 1.05, "{j}");
+}
+
+/// Edge 0→1 with a negative translation weight: indefinite.
+const INDEFINITE: &str = "\
+VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1
+VERTEX_SE3:QUAT 1 1.0 0 0 0 0 0 1
+EDGE_SE3:QUAT 0 1 1 0 0 0 0 0 1 100 0 0 0 0 0 -4 0 0 0 0 100 0 0 0 25 0 0 25 0 25
+";
+
+#[test]
+fn an_indefinite_information_matrix_is_refused_with_the_repair_named_or_repaired_on_request() {
+    let err = match g2o::parse(INDEFINITE, "ind.g2o") {
+        Ok(_) => panic!("accepted an indefinite matrix"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(err.contains("ind.g2o:3") && err.contains("--repair-information"), "{err}");
+    let near = g2o::parse_with(INDEFINITE, "ind.g2o", g2o::Repair::Nearest).unwrap();
+    let m = near.edges[0].information;
+    assert!(m.cholesky().is_some());
+    // Only the negative eigenvalue moved (to 1e-6 of the largest).
+    assert!((m[(1, 1)] - 1e-4).abs() < 1e-12 && (m[(0, 0)] - 100.0).abs() < 1e-12, "{m}");
+    let iso = g2o::parse_with(INDEFINITE, "ind.g2o", g2o::Repair::Isotropic);
+    let e = format!("{:#}", iso.err().expect("the translation block is indefinite too"));
+    assert!(e.contains("translation"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ind.g2o");
+    std::fs::write(&path, INDEFINITE).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_minenav"))
+        .args(["graph", "solve", "--repair-information", "nearest", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+}
+
+#[test]
+fn isotropic_repair_uses_se_sync_weights() {
+    // Rotation block with a negative cross term large enough to make the whole matrix
+    // indefinite while each block alone is PD.
+    let text = "\
+VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1
+VERTEX_SE3:QUAT 1 1.0 0 0 0 0 0 1
+EDGE_SE3:QUAT 0 1 1 0 0 0 0 0 1 4 0 0 9 0 0 4 0 0 0 0 4 0 0 0 16 0 0 16 0 16
+";
+    let g = g2o::parse_with(text, "cross.g2o", g2o::Repair::Isotropic).unwrap();
+    let m = g.edges[0].information;
+    // 3 / tr(diag(1/4, 1/4, 1/4)) = 4; 3 / tr(diag(1/16, 1/16, 1/16)) = 16.
+    let want = nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::new(4.0, 4.0, 4.0, 16.0, 16.0, 16.0));
+    assert!((m - want).norm() < 1e-12, "{m}");
+}
