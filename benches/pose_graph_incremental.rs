@@ -59,7 +59,12 @@ fn stats(v: &mut [f64]) -> serde_json::Value {
 fn push_pose(out: &mut String, p: &Pose) {
     let t = p.translation.vector;
     let q = p.rotation.coords;
-    write!(out, " {} {} {} {} {} {} {}", t.x, t.y, t.z, q.x, q.y, q.z, q.w).unwrap();
+    write!(
+        out,
+        " {} {} {} {} {} {} {}",
+        t.x, t.y, t.z, q.x, q.y, q.z, q.w
+    )
+    .unwrap();
 }
 
 /// Peak resident set of this process (Linux `VmHWM`), MiB.
@@ -89,7 +94,10 @@ fn args() -> Args {
         match s.as_str() {
             "--nodes" => a.nodes = it.next().and_then(|v| v.parse().ok()).expect("--nodes N"),
             "--wrong-loops" => {
-                a.wrong = it.next().and_then(|v| v.parse().ok()).expect("--wrong-loops F")
+                a.wrong = it
+                    .next()
+                    .and_then(|v| v.parse().ok())
+                    .expect("--wrong-loops F")
             }
             "--marginal" => a.marginal = true,
             "--events" => a.events = Some(it.next().expect("--events FILE").into()),
@@ -164,7 +172,10 @@ fn main() {
                 wrong_loops.push(g.factors().len() + 1);
                 (i, zl)
             } else {
-                (k - LAP, truth(k - LAP).inverse() * truth(k) * noise(&mut rng))
+                (
+                    k - LAP,
+                    truth(k - LAP).inverse() * truth(k) * noise(&mut rng),
+                )
             };
             write!(lines, "LOOP {i} {k}").unwrap();
             push_pose(&mut lines, &zl);
@@ -174,7 +185,11 @@ fn main() {
         }
         if k % TARGET_EVERY == 0 {
             let p = truth(k).translation.vector
-                + Vector3::new(np.sample(&mut rng), np.sample(&mut rng), np.sample(&mut rng));
+                + Vector3::new(
+                    np.sample(&mut rng),
+                    np.sample(&mut rng),
+                    np.sample(&mut rng),
+                );
             writeln!(lines, "POSITION {k} {} {} {} {SIGMA_P}", p.x, p.y, p.z).unwrap();
             extra.push(Factor::position(NodeId(k), Vector3::zeros(), p, info_p));
             loop_or_unary = true;
@@ -190,7 +205,12 @@ fn main() {
         let u = g.update(&params);
         std::hint::black_box(g.pose(n));
         let dt = t0.elapsed().as_secs_f64() * 1e3;
-        if loop_or_unary { &mut events } else { &mut plain }.push(dt);
+        if loop_or_unary {
+            &mut events
+        } else {
+            &mut plain
+        }
+        .push(dt);
         ev.push_str(&lines);
         if a.marginal && (k % 1000 == 0 || k == a.nodes - 1) {
             if let Update::Incremental(r) = &u {
@@ -222,7 +242,10 @@ fn main() {
         out["marginal_max_relative_difference"] = worst_marginal.into();
     }
     if a.wrong > 0.0 {
-        let w = wrong_loops.iter().filter_map(|&f| g.weight(f)).fold(0.0, f64::max);
+        let w = wrong_loops
+            .iter()
+            .filter_map(|&f| g.weight(f))
+            .fold(0.0, f64::max);
         out["wrong_loops"] = wrong_loops.len().into();
         out["max_wrong_loop_weight"] = w.into();
         let good = g

@@ -258,9 +258,12 @@ pub fn nearest_positive_definite(m: &Matrix6<f64>) -> Matrix6<f64> {
 pub fn isotropic(m: &Matrix6<f64>) -> Result<Matrix6<f64>> {
     let weight = |k: usize| -> Result<f64> {
         let blk = m.fixed_view::<3, 3>(k, k).into_owned();
-        let inv = blk
-            .try_inverse()
-            .ok_or_else(|| anyhow!("its {} block is singular", if k == 0 { "translation" } else { "rotation" }))?;
+        let inv = blk.try_inverse().ok_or_else(|| {
+            anyhow!(
+                "its {} block is singular",
+                if k == 0 { "translation" } else { "rotation" }
+            )
+        })?;
         let w = 3.0 / inv.trace();
         if !(w.is_finite() && w > 0.0) {
             bail!(
@@ -271,7 +274,9 @@ pub fn isotropic(m: &Matrix6<f64>) -> Result<Matrix6<f64>> {
         Ok(w)
     };
     let (t, r) = (weight(0)?, weight(3)?);
-    Ok(Matrix6::from_diagonal(&nalgebra::Vector6::new(t, t, t, r, r, r)))
+    Ok(Matrix6::from_diagonal(&nalgebra::Vector6::new(
+        t, t, t, r, r, r,
+    )))
 }
 
 /// The graph's current poses with the file's vertex ids, its edges and fixed vertices.

@@ -6,7 +6,9 @@
 //! to earlier vertices, an update after each, the newest pose read after each update.
 
 use crate::g2o;
-use crate::graph::{Factor, Method, NodeId, PoseGraph, SolverParams, Update, chordal_initialization};
+use crate::graph::{
+    Factor, Method, NodeId, PoseGraph, SolverParams, Update, chordal_initialization,
+};
 use anyhow::Result;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -176,7 +178,13 @@ fn solve_incremental(args: &SolveArgs, file: &mut g2o::G2oGraph, start: Instant)
         let t0 = Instant::now();
         let node = g
             .add_node(file.graph.pose(NodeId(v)).expect("one pose per vertex"))
-            .map_err(|r| anyhow::anyhow!("{}: vertex {}: {r}", args.input.display(), file.vertex_ids[v]))?;
+            .map_err(|r| {
+                anyhow::anyhow!(
+                    "{}: vertex {}: {r}",
+                    args.input.display(),
+                    file.vertex_ids[v]
+                )
+            })?;
         if file.graph.is_fixed(node) {
             g.fix(node).expect("just added");
         }
@@ -218,7 +226,11 @@ fn solve_incremental(args: &SolveArgs, file: &mut g2o::G2oGraph, start: Instant)
     if args.json {
         println!("{summary}");
     } else {
-        println!("{}: {n} nodes, {} edges, incremental", args.input.display(), file.edges.len());
+        println!(
+            "{}: {n} nodes, {} edges, incremental",
+            args.input.display(),
+            file.edges.len()
+        );
         println!(
             "update ms      median {:.4}  p99 {:.4}  max {:.4}",
             pct(0.5),

@@ -186,9 +186,20 @@ fn cli_incremental_feeds_vertices_one_at_a_time_and_reaches_the_batch_error() {
         .arg(data("smallGrid3D.g2o"))
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let j: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    for key in ["updates", "median_update_ms", "p99_update_ms", "max_update_ms", "final_error", "seconds"] {
+    for key in [
+        "updates",
+        "median_update_ms",
+        "p99_update_ms",
+        "max_update_ms",
+        "final_error",
+        "seconds",
+    ] {
         assert!(j[key].is_number(), "{key} missing: {j}");
     }
     assert_eq!(j["updates"].as_u64(), Some(125));
@@ -218,24 +229,43 @@ fn an_indefinite_information_matrix_is_refused_with_the_repair_named_or_repaired
         Ok(_) => panic!("accepted an indefinite matrix"),
         Err(e) => format!("{e:#}"),
     };
-    assert!(err.contains("ind.g2o:3") && err.contains("--repair-information"), "{err}");
+    assert!(
+        err.contains("ind.g2o:3") && err.contains("--repair-information"),
+        "{err}"
+    );
     let near = g2o::parse_with(INDEFINITE, "ind.g2o", g2o::Repair::Nearest).unwrap();
     let m = near.edges[0].information;
     assert!(m.cholesky().is_some());
     // Only the negative eigenvalue moved (to 1e-6 of the largest).
-    assert!((m[(1, 1)] - 1e-4).abs() < 1e-12 && (m[(0, 0)] - 100.0).abs() < 1e-12, "{m}");
+    assert!(
+        (m[(1, 1)] - 1e-4).abs() < 1e-12 && (m[(0, 0)] - 100.0).abs() < 1e-12,
+        "{m}"
+    );
     let iso = g2o::parse_with(INDEFINITE, "ind.g2o", g2o::Repair::Isotropic);
-    let e = format!("{:#}", iso.err().expect("the translation block is indefinite too"));
+    let e = format!(
+        "{:#}",
+        iso.err().expect("the translation block is indefinite too")
+    );
     assert!(e.contains("translation"), "{e}");
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ind.g2o");
     std::fs::write(&path, INDEFINITE).unwrap();
     let run = Command::new(env!("CARGO_BIN_EXE_minenav"))
-        .args(["graph", "solve", "--repair-information", "nearest", "--json"])
+        .args([
+            "graph",
+            "solve",
+            "--repair-information",
+            "nearest",
+            "--json",
+        ])
         .arg(&path)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
 }
 
 #[test]
@@ -250,6 +280,7 @@ EDGE_SE3:QUAT 0 1 1 0 0 0 0 0 1 4 0 0 9 0 0 4 0 0 0 0 4 0 0 0 16 0 0 16 0 16
     let g = g2o::parse_with(text, "cross.g2o", g2o::Repair::Isotropic).unwrap();
     let m = g.edges[0].information;
     // 3 / tr(diag(1/4, 1/4, 1/4)) = 4; 3 / tr(diag(1/16, 1/16, 1/16)) = 16.
-    let want = nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::new(4.0, 4.0, 4.0, 16.0, 16.0, 16.0));
+    let want =
+        nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::new(4.0, 4.0, 4.0, 16.0, 16.0, 16.0));
     assert!((m - want).norm() < 1e-12, "{m}");
 }

@@ -108,8 +108,13 @@ fn incremental_equals_batch_after_every_update_on_random_small_graphs() {
             let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng, 0.05, 0.02);
             // A poor guess: the update must place the node from its odometry.
             g.add_node(truth(k) * noise(&mut rng, 1.0, 0.5)).unwrap();
-            g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.05, 0.02)))
-                .unwrap();
+            g.add_factor(Factor::between(
+                NodeId(k - 1),
+                NodeId(k),
+                z,
+                info(0.05, 0.02),
+            ))
+            .unwrap();
             let roll: f64 = rng.random();
             if k > 5 && roll < 0.25 {
                 let j = rng.random_range(0..k - 2);
@@ -119,7 +124,8 @@ fn incremental_equals_batch_after_every_update_on_random_small_graphs() {
             } else if roll < 0.4 {
                 let p_rel = Vector3::new(0.5, -0.2, 0.3);
                 let target = truth(k) * nalgebra::Point3::from(p_rel);
-                let f = Factor::position(NodeId(k), p_rel, target.coords, Matrix3::identity() * 100.0);
+                let f =
+                    Factor::position(NodeId(k), p_rel, target.coords, Matrix3::identity() * 100.0);
                 g.add_factor(f).unwrap();
             }
             // Two updates' factors in one, now and then.
@@ -132,7 +138,10 @@ fn incremental_equals_batch_after_every_update_on_random_small_graphs() {
             // The batch starts where the incremental one had its nodes before the update.
             let b = batch_of(&g, &g.poses().to_vec());
             let d = max_diff(&g, &b);
-            assert!(d < 1e-8, "seed {seed}, node {k}: incremental vs batch {d:e}");
+            assert!(
+                d < 1e-8,
+                "seed {seed}, node {k}: incremental vs batch {d:e}"
+            );
         }
         assert!(guesses.len() == n);
     }
@@ -149,19 +158,32 @@ fn default_parameters_track_batch_on_a_chain_with_loops() {
     for k in 1..120 {
         let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
         g.add_node(Pose::identity()).unwrap();
-        g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.02, 0.005)))
-            .unwrap();
+        g.add_factor(Factor::between(
+            NodeId(k - 1),
+            NodeId(k),
+            z,
+            info(0.02, 0.005),
+        ))
+        .unwrap();
         if k % 25 == 0 {
             let zl = truth(k - 25).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
-            g.add_factor(Factor::between(NodeId(k - 25), NodeId(k), zl, info(0.02, 0.005)))
-                .unwrap();
+            g.add_factor(Factor::between(
+                NodeId(k - 25),
+                NodeId(k),
+                zl,
+                info(0.02, 0.005),
+            ))
+            .unwrap();
         }
         ok(g.update(&params));
     }
     assert!(matches!(g.update(&params), Update::Nothing));
     let b = batch_of(&g, g.poses());
     let (ei, eb) = (g.error(), b.error());
-    assert!(ei <= eb * 1.01 + 1e-9, "incremental error {ei} vs batch {eb}");
+    assert!(
+        ei <= eb * 1.01 + 1e-9,
+        "incremental error {ei} vs batch {eb}"
+    );
     assert!(max_diff(&g, &b) < 1e-2);
 }
 
@@ -177,8 +199,13 @@ fn removing_a_factor_restores_the_solution_without_it() {
         for k in 1..30 {
             let z = truth(k - 1).inverse() * truth(k) * noise(rng, 0.03, 0.01);
             g.add_node(truth(k)).unwrap();
-            g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.03, 0.01)))
-                .unwrap();
+            g.add_factor(Factor::between(
+                NodeId(k - 1),
+                NodeId(k),
+                z,
+                info(0.03, 0.01),
+            ))
+            .unwrap();
             if k == 20 {
                 let zl = truth(5).inverse() * truth(20);
                 g.add_factor(Factor::between(NodeId(5), NodeId(20), zl, info(0.03, 0.01)))
@@ -186,7 +213,9 @@ fn removing_a_factor_restores_the_solution_without_it() {
             }
             if k == 25 && with_bad {
                 // A false loop: 3 m and 0.5 rad off.
-                let zl = truth(2).inverse() * truth(25) * se3::exp(&Vector6::new(3.0, 0.0, 0.0, 0.0, 0.5, 0.0));
+                let zl = truth(2).inverse()
+                    * truth(25)
+                    * se3::exp(&Vector6::new(3.0, 0.0, 0.0, 0.0, 0.5, 0.0));
                 bad = Some(
                     g.add_factor(Factor::between(NodeId(2), NodeId(25), zl, info(0.03, 0.01)))
                         .unwrap(),
@@ -198,7 +227,10 @@ fn removing_a_factor_restores_the_solution_without_it() {
     };
     let (mut with, bad) = build(true, &mut rng.clone());
     let (without, _) = build(false, &mut rng);
-    assert!(max_diff(&with, &without) > 0.1, "the false loop must bend the graph");
+    assert!(
+        max_diff(&with, &without) > 0.1,
+        "the false loop must bend the graph"
+    );
     assert!(with.remove_factor(bad.unwrap()));
     assert!(!with.remove_factor(bad.unwrap()), "removed twice");
     ok(with.update(&params));
@@ -243,15 +275,30 @@ fn marginals_equal_the_dense_inverse() {
     for k in 1..50 {
         let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng, 0.03, 0.01);
         g.add_node(truth(k)).unwrap();
-        g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.03, 0.01)))
-            .unwrap();
+        g.add_factor(Factor::between(
+            NodeId(k - 1),
+            NodeId(k),
+            z,
+            info(0.03, 0.01),
+        ))
+        .unwrap();
         if k % 12 == 0 {
             let zl = truth(k - 12).inverse() * truth(k) * noise(&mut rng, 0.03, 0.01);
-            g.add_factor(Factor::between(NodeId(k - 12), NodeId(k), zl, info(0.05, 0.02)))
-                .unwrap();
+            g.add_factor(Factor::between(
+                NodeId(k - 12),
+                NodeId(k),
+                zl,
+                info(0.05, 0.02),
+            ))
+            .unwrap();
         }
         if k % 9 == 0 {
-            let f = Factor::position(NodeId(k), Vector3::zeros(), truth(k).translation.vector, Matrix3::identity() * 25.0);
+            let f = Factor::position(
+                NodeId(k),
+                Vector3::zeros(),
+                truth(k).translation.vector,
+                Matrix3::identity() * 25.0,
+            );
             g.add_factor(f).unwrap();
         }
         let Update::Incremental(r) = g.update(&params) else {
@@ -270,7 +317,10 @@ fn marginals_equal_the_dense_inverse() {
     let inv = h.try_inverse().unwrap();
     for (a, b) in [(3usize, 40usize), (17, 18), (48, 1)] {
         let m = g.joint_marginal_covariance(NodeId(a), NodeId(b)).unwrap();
-        let (pa, pb) = (vars.iter().position(|&v| v == a).unwrap(), vars.iter().position(|&v| v == b).unwrap());
+        let (pa, pb) = (
+            vars.iter().position(|&v| v == a).unwrap(),
+            vars.iter().position(|&v| v == b).unwrap(),
+        );
         for (r, pr) in [(0, pa), (1, pb)] {
             for (c, pc) in [(0, pa), (1, pb)] {
                 let want = inv.view((6 * pr, 6 * pc), (6, 6));
@@ -282,7 +332,10 @@ fn marginals_equal_the_dense_inverse() {
         let single = g.marginal_covariance(NodeId(a)).unwrap();
         assert!((single - m.fixed_view::<6, 6>(0, 0)).norm() < 1e-9 * single.norm());
     }
-    assert!(g.marginal_covariance(NodeId(0)).is_none(), "a fixed node has no covariance");
+    assert!(
+        g.marginal_covariance(NodeId(0)).is_none(),
+        "a fixed node has no covariance"
+    );
 }
 
 /// A helix chain with correct loops and, on request, wrong ones (random pairs) under GNC.
@@ -296,13 +349,20 @@ fn gnc_graph(wrong: usize, kernel: Kernel, rng: &mut ChaCha8Rng) -> (PoseGraph, 
         let z = truth(k - 1).inverse() * truth(k) * noise(rng, 0.02, 0.005);
         odo *= z;
         g.add_node(odo).unwrap();
-        g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.02, 0.005)))
-            .unwrap();
+        g.add_factor(Factor::between(
+            NodeId(k - 1),
+            NodeId(k),
+            z,
+            info(0.02, 0.005),
+        ))
+        .unwrap();
     }
     for k in (25..n).step_by(25) {
         let zl = truth(k - 25).inverse() * truth(k) * noise(rng, 0.02, 0.005);
-        g.add_factor(Factor::between(NodeId(k - 25), NodeId(k), zl, info(0.02, 0.005)).with_kernel(kernel))
-            .unwrap();
+        g.add_factor(
+            Factor::between(NodeId(k - 25), NodeId(k), zl, info(0.02, 0.005)).with_kernel(kernel),
+        )
+        .unwrap();
     }
     let mut bad = Vec::new();
     for _ in 0..wrong {
@@ -319,7 +379,10 @@ fn gnc_graph(wrong: usize, kernel: Kernel, rng: &mut ChaCha8Rng) -> (PoseGraph, 
 
 fn ape(g: &PoseGraph) -> f64 {
     let s: f64 = (0..g.len())
-        .map(|k| (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector).norm_squared())
+        .map(|k| {
+            (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector)
+                .norm_squared()
+        })
         .sum();
     (s / g.len() as f64).sqrt()
 }
@@ -336,7 +399,10 @@ fn gnc_switches_off_known_outlier_loops() {
     clean.optimize(&params);
     dirty.optimize(&params);
     let (a_clean, a_dirty) = (ape(&clean), ape(&dirty));
-    assert!(a_dirty < 1.05 * a_clean + 1e-3, "APE {a_dirty} with outliers vs {a_clean}");
+    assert!(
+        a_dirty < 1.05 * a_clean + 1e-3,
+        "APE {a_dirty} with outliers vs {a_clean}"
+    );
     for &f in &bad {
         let w = dirty.weight(f).unwrap();
         assert!(w < 0.1, "wrong loop {f}: weight {w}");
@@ -347,7 +413,10 @@ fn gnc_switches_off_known_outlier_loops() {
         .filter(|(i, _)| !bad.contains(i))
         .map(|(_, w)| w)
         .fold(1.0, f64::min);
-    assert!(good_min > 0.5, "a correct loop was switched off: {good_min}");
+    assert!(
+        good_min > 0.5,
+        "a correct loop was switched off: {good_min}"
+    );
 }
 
 #[test]
@@ -365,8 +434,13 @@ fn gnc_in_the_incremental_solver_switches_off_outlier_loops_as_they_arrive() {
         for k in 1..200 {
             let z = truth(k - 1).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
             g.add_node(Pose::identity()).unwrap();
-            g.add_factor(Factor::between(NodeId(k - 1), NodeId(k), z, info(0.02, 0.005)))
-                .unwrap();
+            g.add_factor(Factor::between(
+                NodeId(k - 1),
+                NodeId(k),
+                z,
+                info(0.02, 0.005),
+            ))
+            .unwrap();
             if k % 25 == 0 {
                 let zl = truth(k - 25).inverse() * truth(k) * noise(&mut rng, 0.02, 0.005);
                 let f = Factor::between(NodeId(k - 25), NodeId(k), zl, info(0.02, 0.005));
@@ -394,7 +468,10 @@ fn gnc_in_the_incremental_solver_switches_off_outlier_loops_as_they_arrive() {
     let (dirty, bad) = run(true);
     assert!(bad.len() >= 5);
     let (a_clean, a_dirty) = (ape(&clean), ape(&dirty));
-    assert!(a_dirty < 1.05 * a_clean + 1e-3, "APE {a_dirty} with outliers vs {a_clean}");
+    assert!(
+        a_dirty < 1.05 * a_clean + 1e-3,
+        "APE {a_dirty} with outliers vs {a_clean}"
+    );
     for &f in &bad {
         let w = dirty.weight(f).unwrap();
         assert!(w < 0.1, "wrong loop {f}: weight {w}");

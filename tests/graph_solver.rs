@@ -313,7 +313,10 @@ fn check_against_gtsam(name: &str, gtsam_initial: f64, gtsam_final: f64, gtsam_i
         report.final_error
     );
     assert!(report.final_error.is_finite());
-    assert_eq!(report.iterations, gtsam_iterations, "{name}: iterations as GTSAM counts them");
+    assert_eq!(
+        report.iterations, gtsam_iterations,
+        "{name}: iterations as GTSAM counts them"
+    );
 }
 
 #[test]
@@ -362,7 +365,15 @@ fn a_self_edge_and_a_non_unit_quaternion_have_their_own_refusals() {
     let self_edge = Factor::between(NodeId(0), NodeId(0), Pose::identity(), info(0.1, 0.1));
     assert_eq!(g.add_factor(self_edge), Err(Refusal::SelfEdge));
     let c = g.refusals();
-    assert_eq!((c.not_unit_quaternion, c.self_edge, c.missing_node, c.total()), (1, 1, 0, 2));
+    assert_eq!(
+        (
+            c.not_unit_quaternion,
+            c.self_edge,
+            c.missing_node,
+            c.total()
+        ),
+        (1, 1, 0, 2)
+    );
     assert_eq!(g.len(), 1);
 }
 
@@ -380,7 +391,10 @@ fn a_component_without_anchor_is_found_before_any_factorisation() {
             .unwrap();
     }
     for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
-        let params = SolverParams { method, ..SolverParams::default() };
+        let params = SolverParams {
+            method,
+            ..SolverParams::default()
+        };
         let before = g.poses().to_vec();
         let r = g.optimize(&params);
         assert_eq!(r.termination, Termination::NotConnected);
@@ -391,13 +405,22 @@ fn a_component_without_anchor_is_found_before_any_factorisation() {
         panic!("two factors are anchored")
     };
     assert_eq!((r.factors_added, r.factors_pending), (2, 2));
-    let f = Factor::position(NodeId(5), Vector3::zeros(), truth[5].translation.vector, Matrix3::identity());
+    let f = Factor::position(
+        NodeId(5),
+        Vector3::zeros(),
+        truth[5].translation.vector,
+        Matrix3::identity(),
+    );
     g.add_factor(f).unwrap();
-    g.add_factor(Factor::prior(NodeId(3), truth[3], info(0.1, 0.1))).unwrap();
+    g.add_factor(Factor::prior(NodeId(3), truth[3], info(0.1, 0.1)))
+        .unwrap();
     let Update::Incremental(r) = g.update(&SolverParams::default()) else {
         panic!("the component is anchored now")
     };
-    assert_eq!((r.status, r.factors_added, r.factors_pending), (IncrementalStatus::Ok, 4, 0));
+    assert_eq!(
+        (r.status, r.factors_added, r.factors_pending),
+        (IncrementalStatus::Ok, 4, 0)
+    );
 }
 
 #[test]
@@ -428,9 +451,17 @@ fn gauss_newton_reports_a_rejected_step() {
             .unwrap();
     }
     let wild = pose([1e5, -1e5, 1e5], [3.0, 0.0, 0.0]);
-    g.add_factor(Factor::between(NodeId(1), NodeId(3), wild, info(1e-3, 1e-3)))
-        .unwrap();
-    let params = SolverParams { method: Method::GaussNewton, ..SolverParams::default() };
+    g.add_factor(Factor::between(
+        NodeId(1),
+        NodeId(3),
+        wild,
+        info(1e-3, 1e-3),
+    ))
+    .unwrap();
+    let params = SolverParams {
+        method: Method::GaussNewton,
+        ..SolverParams::default()
+    };
     let r = g.optimize(&params);
     assert!(r.final_error <= r.initial_error, "{r:?}");
     assert_ne!(r.termination, Termination::Converged, "{r:?}");

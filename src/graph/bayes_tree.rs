@@ -129,9 +129,12 @@ impl BayesTree {
                 .solve_lower_triangular(&h_js)
                 .ok_or(NotPositiveDefiniteAt(j))?;
             let g_j = Vector6::from_iterator(g.rows(0, 6).iter().copied());
-            let d = -l.solve_lower_triangular(&g_j).ok_or(NotPositiveDefiniteAt(j))?;
+            let d = -l
+                .solve_lower_triangular(&g_j)
+                .ok_or(NotPositiveDefiniteAt(j))?;
             let cached_h = h.view((6, 6), (s, s)) - r_js.transpose() * &r_js;
-            let cached_g = g.rows(6, s) + r_js.transpose() * DVector::from_column_slice(d.as_slice());
+            let cached_g =
+                g.rows(6, s) + r_js.transpose() * DVector::from_column_slice(d.as_slice());
             if !sep.is_empty() {
                 let f = HessianFactor {
                     vars: sep.clone(),
@@ -166,7 +169,9 @@ impl BayesTree {
         for (k, &s) in c.sep.iter().enumerate() {
             rhs -= c.r_js.fixed_view::<6, 6>(0, 6 * k) * delta[s as usize];
         }
-        c.r_jj.solve_upper_triangular(&rhs).expect("R_jj has a positive diagonal")
+        c.r_jj
+            .solve_upper_triangular(&rhs)
+            .expect("R_jj has a positive diagonal")
     }
 
     /// The nodes from `v` to its root, in elimination order.
@@ -184,7 +189,10 @@ impl BayesTree {
     /// column by column: `Rᵀ y = e` is non-zero only on the paths from the nodes to the root,
     /// and `x = R⁻¹ y` at the nodes needs only those paths; nothing else is touched.
     pub fn marginal(&self, nodes: &[u32]) -> Option<DMatrix<f64>> {
-        if nodes.iter().any(|&v| self.cond.get(v as usize).is_none_or(|c| c.is_none())) {
+        if nodes
+            .iter()
+            .any(|&v| self.cond.get(v as usize).is_none_or(|c| c.is_none()))
+        {
             return None;
         }
         let mut set: Vec<u32> = nodes.iter().flat_map(|&v| self.path(v)).collect();

@@ -4,8 +4,8 @@
 //! those rotations held. Both are sparse linear solves on the same Cholesky path as the solver.
 //! Only between factors take part; fixed nodes (or node 0 when none is fixed) are the anchors.
 
-use super::factor::{Factor, Measurement, Pose};
 use super::connectivity::Components;
+use super::factor::{Factor, Measurement, Pose};
 use super::linear::{BlockSystem, SymbolicError};
 use nalgebra::{Matrix3, Vector3};
 
@@ -224,9 +224,19 @@ mod tests {
             .collect();
         let info = Matrix6::from_diagonal(&nalgebra::Vector6::new(1e4, 1e3, 1e2, 1e4, 1e4, 1e4));
         let mut factors = Vec::new();
-        for (n, (i, j)) in [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (7, 0), (2, 6)]
-            .into_iter()
-            .enumerate()
+        for (n, (i, j)) in [
+            (0, 1),
+            (1, 2),
+            (2, 3),
+            (3, 4),
+            (4, 5),
+            (5, 6),
+            (6, 7),
+            (7, 0),
+            (2, 6),
+        ]
+        .into_iter()
+        .enumerate()
         {
             let mut z = truth[i].inverse() * truth[j];
             let s = n as f64;

@@ -81,7 +81,12 @@ mod tests {
     #[test]
     fn a_component_is_anchored_by_a_fixed_node_or_a_unary_factor() {
         let b = |i, j| Factor::between(NodeId(i), NodeId(j), Pose::identity(), Matrix6::identity());
-        let pos = Factor::position(NodeId(4), Vector3::zeros(), Vector3::zeros(), Matrix3::identity());
+        let pos = Factor::position(
+            NodeId(4),
+            Vector3::zeros(),
+            Vector3::zeros(),
+            Matrix3::identity(),
+        );
         let factors = [b(0, 1), b(1, 2), b(3, 4), pos];
         let fixed = [true, false, false, false, false, false];
         let mut c = Components::of(6, &fixed, &factors, true);

@@ -307,7 +307,11 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
     let mut ran_gnc = false;
     loop {
         let first = pass == 0;
-        let factors = if first { std::mem::take(&mut new) } else { Vec::new() };
+        let factors = if first {
+            std::mem::take(&mut new)
+        } else {
+            Vec::new()
+        };
         let threshold = if ran_gnc {
             p.gnc_relinearize_threshold
         } else {
@@ -328,7 +332,11 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
                         report.rejected.push(f as usize);
                     }
                 }
-                report.status = if report.rejected.is_empty() { failed } else { IncrementalStatus::Ok };
+                report.status = if report.rejected.is_empty() {
+                    failed
+                } else {
+                    IncrementalStatus::Ok
+                };
                 false
             }
             Err(()) => break,
@@ -339,7 +347,11 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
         // the graph far from where its loops were first linearised).
         let gnc = !g.inc.gnc_live.is_empty();
         ran_gnc |= gnc || had_gnc;
-        let limit = if ran_gnc { MAX_GNC_PASSES } else { p.iterations.max(1) };
+        let limit = if ran_gnc {
+            MAX_GNC_PASSES
+        } else {
+            p.iterations.max(1)
+        };
         let again = (more || gnc) && pass < limit;
         if !again || p.time_budget.is_some_and(|b| t0.elapsed() >= b) {
             break;
@@ -380,12 +392,16 @@ fn step(
         let factor = &g.factors[f as usize];
         let placed = |n: NodeId| g.fixed[n.0] || g.inc.is_var[n.0];
         let guess = match factor.measurement {
-            Measurement::Between { from, to, t_from_to } if placed(from) && !placed(to) => {
-                Some((to, g.poses[from.0] * t_from_to))
-            }
-            Measurement::Between { from, to, t_from_to } if placed(to) && !placed(from) => {
-                Some((from, g.poses[to.0] * t_from_to.inverse()))
-            }
+            Measurement::Between {
+                from,
+                to,
+                t_from_to,
+            } if placed(from) && !placed(to) => Some((to, g.poses[from.0] * t_from_to)),
+            Measurement::Between {
+                from,
+                to,
+                t_from_to,
+            } if placed(to) && !placed(from) => Some((from, g.poses[to.0] * t_from_to.inverse())),
             _ => None,
         };
         if let Some((n, x)) = guess {
@@ -525,7 +541,9 @@ fn step(
     for &v in &top {
         for &c in &g.inc.tree.children[v as usize] {
             if !top.contains(&c) {
-                let cond = g.inc.tree.cond[c as usize].as_ref().expect("a child is a variable");
+                let cond = g.inc.tree.cond[c as usize]
+                    .as_ref()
+                    .expect("a child is a variable");
                 hessians.push(HessianFactor {
                     vars: cond.sep.clone(),
                     h: cond.cached_h.clone(),
@@ -637,12 +655,7 @@ fn solve(g: &mut PoseGraph, v: u32, wildfire: f64, changed: &mut HashSet<u32>) {
 }
 
 /// Undoes a failed step's tentative changes: the new factors wait again.
-fn rollback(
-    g: &mut PoseGraph,
-    new: &[u32],
-    new_vars: &[u32],
-    relin: &[(u32, Pose, Vector6<f64>)],
-) {
+fn rollback(g: &mut PoseGraph, new: &[u32], new_vars: &[u32], relin: &[(u32, Pose, Vector6<f64>)]) {
     for &n in new_vars {
         g.inc.is_var[n as usize] = false;
     }
@@ -671,11 +684,17 @@ fn commit(g: &mut PoseGraph, top: &HashSet<u32>, conds: Vec<(u32, Conditional)>,
         tree.cond[v as usize] = Some(c);
     }
     for &o in orphans {
-        let sep = tree.cond[o as usize].as_ref().expect("an orphan is a variable").sep.clone();
-        let parent = sep
-            .iter()
-            .copied()
-            .min_by_key(|&s| tree.cond[s as usize].as_ref().expect("separator eliminated").order);
+        let sep = tree.cond[o as usize]
+            .as_ref()
+            .expect("an orphan is a variable")
+            .sep
+            .clone();
+        let parent = sep.iter().copied().min_by_key(|&s| {
+            tree.cond[s as usize]
+                .as_ref()
+                .expect("separator eliminated")
+                .order
+        });
         tree.cond[o as usize].as_mut().expect("checked").parent = parent;
         if let Some(par) = parent {
             tree.children[par as usize].push(o);
@@ -699,7 +718,11 @@ fn constrained_order(
         let local: HashMap<u32, usize> = rest.iter().enumerate().map(|(i, &v)| (v, i)).collect();
         let mut pairs = Vec::new();
         for f in factors {
-            let vs: Vec<usize> = f.vars.iter().filter_map(|v| local.get(v).copied()).collect();
+            let vs: Vec<usize> = f
+                .vars
+                .iter()
+                .filter_map(|v| local.get(v).copied())
+                .collect();
             for a in 0..vs.len() {
                 for b in a + 1..vs.len() {
                     pairs.push((vs[a], vs[b]));

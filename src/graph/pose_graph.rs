@@ -164,7 +164,8 @@ impl PoseGraph {
             components.add_factor(f, true);
         }
         self.components = components;
-        self.inc.factor_removed(index, &self.factors[index], &self.fixed);
+        self.inc
+            .factor_removed(index, &self.factors[index], &self.fixed);
         true
     }
 
@@ -252,7 +253,9 @@ impl PoseGraph {
     /// `Σ ½ ρ(rᵀΩr)` over the active factors at the current estimate, each under its own kernel
     /// (GNC's final one, not its continuation).
     pub fn error(&self) -> f64 {
-        self.active_factors().map(|(f, _)| f.error(&self.poses)).sum()
+        self.active_factors()
+            .map(|(f, _)| f.error(&self.poses))
+            .sum()
     }
 
     /// The robust weight `ρ'(rᵀΩr)` of a factor at the current estimate (1 for plain least
@@ -264,7 +267,10 @@ impl PoseGraph {
         }
         let f = &self.factors[index];
         let r = f.residual(&self.poses);
-        Some(self.effective_kernel(index).weight(r.dot(&(f.information * r))))
+        Some(
+            self.effective_kernel(index)
+                .weight(r.dot(&(f.information * r))),
+        )
     }
 
     /// `(index, weight)` of every active factor that has a robust kernel.
@@ -404,7 +410,9 @@ impl PoseGraph {
             .map(|(f, i)| f.clone().with_kernel(self.effective_kernel(i)))
             .filter(|f| {
                 let (a, b) = f.nodes();
-                std::iter::once(a).chain(b).all(|n| self.fixed[n.0] || self.inc.is_variable(n.0))
+                std::iter::once(a)
+                    .chain(b)
+                    .all(|n| self.fixed[n.0] || self.inc.is_variable(n.0))
             })
             .collect();
         let vars = Variables::new(self.poses.len(), &self.fixed, &factors);
