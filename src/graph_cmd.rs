@@ -174,7 +174,7 @@ fn solve_incremental(args: &SolveArgs, file: &mut g2o::G2oGraph, start: Instant)
     let mut g = PoseGraph::new();
     let mut times = Vec::with_capacity(n);
     let mut problems = 0usize;
-    for v in 0..n {
+    for (v, edges) in arriving.iter().enumerate() {
         let t0 = Instant::now();
         let node = g
             .add_node(file.graph.pose(NodeId(v)).expect("one pose per vertex"))
@@ -188,7 +188,7 @@ fn solve_incremental(args: &SolveArgs, file: &mut g2o::G2oGraph, start: Instant)
         if file.graph.is_fixed(node) {
             g.fix(node).expect("just added");
         }
-        for &k in &arriving[v] {
+        for &k in edges {
             let e = &file.edges[k];
             g.add_factor(Factor::between(e.from, e.to, e.t_from_to, e.information))
                 .map_err(|r| anyhow::anyhow!("{}: edge {k}: {r}", args.input.display()))?;
@@ -196,10 +196,8 @@ fn solve_incremental(args: &SolveArgs, file: &mut g2o::G2oGraph, start: Instant)
         let u = g.update(&params);
         std::hint::black_box(g.pose(node));
         times.push(t0.elapsed().as_secs_f64() * 1e3);
-        if let Update::Incremental(r) = u {
-            if r.status != crate::graph::IncrementalStatus::Ok {
-                problems += 1;
-            }
+        if matches!(u, Update::Incremental(r) if r.status != crate::graph::IncrementalStatus::Ok) {
+            problems += 1;
         }
     }
     let final_error = g.error();

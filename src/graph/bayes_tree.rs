@@ -296,8 +296,8 @@ mod tests {
             delta[v as usize] = tree.solve_one(v, &delta);
         }
         let want = dense.clone().cholesky().unwrap().solve(&(-g));
-        for v in 0..5 {
-            let d = (delta[v] - want.rows(6 * v, 6)).norm();
+        for (v, dv) in delta.iter().enumerate() {
+            let d = (dv - want.rows(6 * v, 6)).norm();
             assert!(d < 1e-10, "node {v}: {d}");
         }
         let inv = dense.try_inverse().unwrap();

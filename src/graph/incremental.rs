@@ -358,10 +358,9 @@ pub fn update(g: &mut PoseGraph, p: &IncrementalParams) -> Update {
         }
     }
     g.inc.updates += 1;
-    if p.newest_marginal {
-        if let Some(n) = (0..n_nodes).rev().find(|&n| g.inc.is_var[n]) {
-            report.newest_marginal = g.marginal_covariance(NodeId(n)).map(|m| (NodeId(n), m));
-        }
+    let newest = (0..n_nodes).rev().find(|&n| g.inc.is_var[n]);
+    if let Some(n) = newest.filter(|_| p.newest_marginal) {
+        report.newest_marginal = g.marginal_covariance(NodeId(n)).map(|m| (NodeId(n), m));
     }
     Update::Incremental(report)
 }
@@ -446,7 +445,9 @@ fn step(
     let due = !first
         || g.inc.relin_left
         || !forced_relin.is_empty()
-        || g.inc.updates % p.relinearize_skip.max(1) as u64 == 0;
+        || g.inc
+            .updates
+            .is_multiple_of(p.relinearize_skip.max(1) as u64);
     if due {
         g.inc.relin_left = false;
         let mut cands: Vec<(f64, u32)> = (0..g.poses.len())
@@ -622,7 +623,7 @@ fn step(
         }
         if solved % 64 == 0 && over_budget(t0) {
             g.inc.stale.push(v);
-            g.inc.stale.extend(stack.drain(..));
+            g.inc.stale.append(&mut stack);
             report.deferred = true;
             break;
         }

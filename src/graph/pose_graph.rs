@@ -50,6 +50,8 @@ impl RefusalCounts {
 }
 
 /// What [`PoseGraph::update`] did.
+// One per update, returned and read, never stored in bulk: the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub enum Update {
     /// No new factor, no removal and no work left over since the last update.
