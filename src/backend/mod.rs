@@ -663,8 +663,13 @@ impl Backend {
         self.add_gnss_factors(kf);
         self.geometric_loop(kf);
         let update = self.graph.update(&self.solver);
-        if matches!(update, Update::Solved(_)) {
-            self.counters.solves += 1;
+        if let Update::Incremental(r) = &update {
+            // Counted as a solve when more than the new keyframe was re-eliminated (a target,
+            // fix or loop moved the graph); a rejected factor is a refusal.
+            if r.reeliminated > 1 {
+                self.counters.solves += 1;
+            }
+            self.counters.graph_refusals += r.rejected.len() as u64;
         }
         let c = self.correction();
         self.t_map_odom = c.t_map_odom;
