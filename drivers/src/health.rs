@@ -29,6 +29,10 @@ pub struct Health {
     pub foreign: AtomicU64,
     /// Times the device went away and was opened again.
     pub reconnects: AtomicU64,
+    /// Readings refused as implausible though their checksum was right: flagged invalid by
+    /// the sensor, beyond its measuring range, beyond a frame's point cap. Held at the last
+    /// valid value or dropped, as the driver documents.
+    pub rejected: AtomicU64,
 }
 
 /// A copy of the counters at one instant, for logging and publishing.
@@ -43,6 +47,7 @@ pub struct HealthSnapshot {
     pub device_errors: u64,
     pub foreign: u64,
     pub reconnects: u64,
+    pub rejected: u64,
 }
 
 impl Health {
@@ -77,6 +82,9 @@ impl Health {
     pub fn add_reconnects(&self, n: u64) {
         self.reconnects.fetch_add(n, Ordering::Relaxed);
     }
+    pub fn add_rejected(&self, n: u64) {
+        self.rejected.fetch_add(n, Ordering::Relaxed);
+    }
 
     /// Adds a whole snapshot's worth of counts (e.g. a decoder's local tally flushed once per
     /// read, so the hot loop touches plain integers instead of atomics).
@@ -90,6 +98,7 @@ impl Health {
         self.add_device_errors(d.device_errors);
         self.add_foreign(d.foreign);
         self.add_reconnects(d.reconnects);
+        self.add_rejected(d.rejected);
     }
 
     pub fn snapshot(&self) -> HealthSnapshot {
@@ -103,6 +112,7 @@ impl Health {
             device_errors: self.device_errors.load(Ordering::Relaxed),
             foreign: self.foreign.load(Ordering::Relaxed),
             reconnects: self.reconnects.load(Ordering::Relaxed),
+            rejected: self.rejected.load(Ordering::Relaxed),
         }
     }
 }
@@ -120,6 +130,7 @@ impl HealthSnapshot {
             device_errors: self.device_errors.saturating_sub(earlier.device_errors),
             foreign: self.foreign.saturating_sub(earlier.foreign),
             reconnects: self.reconnects.saturating_sub(earlier.reconnects),
+            rejected: self.rejected.saturating_sub(earlier.rejected),
         }
     }
 }
@@ -166,6 +177,7 @@ mod tests {
             device_errors: 7,
             foreign: 8,
             reconnects: 9,
+            rejected: 10,
         };
         h.add(&d);
         assert_eq!(h.snapshot().since(&before), d);

@@ -339,12 +339,19 @@ impl<D: StreamDecoder, B: ByteSource> Source for StreamSource<D, B> {
     type Item = D::Item;
 
     fn next(&mut self) -> Result<Next<D::Item>> {
+        // Bytes that never make a message (line noise, a wrong baud rate) must not hold the
+        // thread past its stop flag: after this long without an item, report idle.
+        const IDLE_AFTER: std::time::Duration = std::time::Duration::from_millis(100);
+        let deadline = std::time::Instant::now() + IDLE_AFTER;
         loop {
             if let Some(item) = self.pending.pop_front() {
                 return Ok(Next::Item(item));
             }
             if self.ended {
                 return Ok(Next::End);
+            }
+            if std::time::Instant::now() >= deadline {
+                return Ok(Next::Idle);
             }
             match self.bytes.read_chunk(&mut self.buf)? {
                 None => {

@@ -95,6 +95,14 @@ impl<R: BufRead> Source for CandumpSource<R> {
             let rec = match self.reader.next_record() {
                 Ok(Some(rec)) => rec,
                 Ok(None) => return Ok(Next::End),
+                // A line that is not UTF-8 (a corrupt log) is consumed by the read: skip it.
+                Err(socketcan::dump::ParseError::Io(e))
+                    if e.kind() == std::io::ErrorKind::InvalidData =>
+                {
+                    tracing::debug!(line = self.line, "candump line is not UTF-8: skipped");
+                    self.decoder.health().add_bad_frame(1);
+                    continue;
+                }
                 Err(socketcan::dump::ParseError::Io(e)) => {
                     return Err(e)
                         .with_context(|| format!("reading candump log at line {}", self.line));

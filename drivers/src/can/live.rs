@@ -22,6 +22,7 @@ pub struct SocketCanSource {
     clock: ClockMap,
     host: HostClock,
     interface: String,
+    read_timeout: Duration,
 }
 
 impl SocketCanSource {
@@ -45,6 +46,7 @@ impl SocketCanSource {
             clock,
             host: HostClock::new()?,
             interface: interface.to_string(),
+            read_timeout,
         })
     }
 
@@ -57,7 +59,12 @@ impl Source for SocketCanSource {
     type Item = WheelTicks;
 
     fn next(&mut self) -> Result<Next<WheelTicks>> {
+        // A busy bus with none of our frames must not hold the thread past its stop flag.
+        let deadline = std::time::Instant::now() + self.read_timeout;
         loop {
+            if std::time::Instant::now() >= deadline {
+                return Ok(Next::Idle);
+            }
             let frame = match self.socket.read_frame() {
                 Ok(f) => f,
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {

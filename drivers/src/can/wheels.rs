@@ -199,6 +199,8 @@ pub struct WheelDecoder {
     cumulative: [i64; 2],
     health: Arc<Health>,
     bus_off: bool,
+    last_error_log: Option<std::time::Instant>,
+    errors_unlogged: u64,
 }
 
 impl WheelDecoder {
@@ -209,6 +211,8 @@ impl WheelDecoder {
             cumulative: [0; 2],
             health: Arc::new(Health::new()),
             bus_off: false,
+            last_error_log: None,
+            errors_unlogged: 0,
         }
     }
 
@@ -270,7 +274,20 @@ impl WheelDecoder {
             self.bus_off = false;
             tracing::warn!("CAN controller restarted");
         } else {
-            tracing::warn!(class = format_args!("{class:#x}"), "CAN error frame");
+            // A noisy bus sends thousands a second: one line per second at most, with the
+            // number held back (all are counted in `device_errors`).
+            let now = std::time::Instant::now();
+            if self.last_error_log.is_none_or(|t| now.duration_since(t).as_secs() >= 1) {
+                tracing::warn!(
+                    class = format_args!("{class:#x}"),
+                    "CAN error frame ({} more since the last message)",
+                    self.errors_unlogged
+                );
+                self.last_error_log = Some(now);
+                self.errors_unlogged = 0;
+            } else {
+                self.errors_unlogged += 1;
+            }
         }
     }
 }

@@ -73,6 +73,12 @@ pub struct KvhConfig {
     pub angle_unit: AngleUnit,
     pub linear: LinearFormat,
     pub temperature_unit: TemperatureUnit,
+    /// Measuring range of the gyros, °/s: a reading beyond it on any axis is no motion of
+    /// this unit (a glitch) and is held like one flagged invalid. KVH 1750/1775 datasheets:
+    /// ±490 °/s.
+    pub max_rate_deg_s: f64,
+    /// Measuring range of the accelerometers, g (KVH 1750 datasheet: ±10 g).
+    pub max_accel_g: f64,
     pub clock: ClockConfig,
 }
 
@@ -85,6 +91,8 @@ impl Default for KvhConfig {
             angle_unit: AngleUnit::Rad,
             linear: LinearFormat::AccelerationG,
             temperature_unit: TemperatureUnit::C,
+            max_rate_deg_s: 490.0,
+            max_accel_g: 10.0,
             clock: ClockConfig::default(),
         }
     }
@@ -96,6 +104,16 @@ impl KvhConfig {
             self.rate_hz.is_finite() && (1.0..=5000.0).contains(&self.rate_hz),
             "kvh.rate_hz must be 1..=5000 Hz (the unit's =DR range), got {}",
             self.rate_hz
+        );
+        ensure!(
+            self.max_rate_deg_s.is_finite() && self.max_rate_deg_s > 0.0,
+            "kvh.max_rate_deg_s must be a positive number of °/s, got {}",
+            self.max_rate_deg_s
+        );
+        ensure!(
+            self.max_accel_g.is_finite() && self.max_accel_g > 0.0,
+            "kvh.max_accel_g must be a positive number of g, got {}",
+            self.max_accel_g
         );
         self.clock.validate()
     }

@@ -8,6 +8,13 @@
 //! Sequence: 0–127 then 0. A jump from s to s' means (s' − s − 1) mod 128 messages were lost
 //! (more than 127 in a row cannot be told apart: format B's timestamp still keeps time right).
 //!
+//! Validity: the status byte flags each gyro and accelerometer channel valid (bits 0–2, 4–6);
+//! a channel flagged invalid, not finite, or beyond the unit's range (`max_rate_deg_s`,
+//! `max_accel_g`) is replaced by its last valid value and the sample counted `rejected` (held:
+//! the stream keeps its rhythm for the integration, and a short glitch does not turn the
+//! heading). With no valid value yet for that channel, the sample is dropped (also `rejected`).
+//! The status byte is handed on as the unit sent it, so a consumer can tell a held sample.
+//!
 //! Time: format B carries the unit's µs counter (wraps every 71.6 min; unwrapped here).
 //! Format A has none: its clock is the message count × the configured period, lost messages
 //! included. Either sensor time goes through [`ClockMap`] with the arrival time of the chunk.
@@ -35,6 +42,10 @@ pub struct KvhDecoder {
     last_timestamp_us: Option<u32>,
     timestamp_us: i64,
     period_ns: f64,
+    /// Last valid value of each channel (gyro x y z, accel x y z), for holding.
+    held: [Option<f64>; 6],
+    max_rate_rad_s: f64,
+    max_accel_m_s2: f64,
 }
 
 impl KvhDecoder {
@@ -43,6 +54,8 @@ impl KvhDecoder {
         Ok(Self {
             clock: ClockMap::new(cfg.clock.clone())?,
             period_ns: 1e9 / cfg.rate_hz,
+            max_rate_rad_s: cfg.max_rate_deg_s.to_radians(),
+            max_accel_m_s2: cfg.max_accel_g * super::G0,
             cfg,
             health: Arc::new(Health::new()),
             buf: Vec::with_capacity(8192),
@@ -52,7 +65,33 @@ impl KvhDecoder {
             samples: 0,
             last_timestamp_us: None,
             timestamp_us: 0,
+            held: [None; 6],
         })
+    }
+
+    /// Replaces invalid channels by their last valid values. Returns (keep: every channel
+    /// has a value, any channel replaced).
+    fn screen(&mut self, r: &mut ImuReading) -> (bool, bool) {
+        let mut replaced = false;
+        for i in 0..6 {
+            let (v, limit) = if i < 3 {
+                (&mut r.gyro_rad_s[i], self.max_rate_rad_s)
+            } else {
+                (&mut r.accel_m_s2[i - 3], self.max_accel_m_s2)
+            };
+            let bit = if i < 3 { i } else { i + 1 };
+            let valid = r.status & (1 << bit) != 0 && v.is_finite() && v.abs() <= limit;
+            if valid {
+                self.held[i] = Some(*v);
+                continue;
+            }
+            replaced = true;
+            match self.held[i] {
+                Some(h) => *v = h,
+                None => return (false, true),
+            }
+        }
+        (true, replaced)
     }
 
     /// Sensor time of this frame, ns, after updating the sequence bookkeeping.
@@ -156,10 +195,16 @@ impl StreamDecoder for KvhDecoder {
                         self.clock.map_replay(sensor_ns, rx.host_rx_ns)
                     };
                     tally.late += u64::from(m.late);
+                    let mut value = self.sample(&f);
+                    let (keep, replaced) = self.screen(&mut value);
+                    tally.rejected += u64::from(replaced);
+                    if !keep {
+                        continue;
+                    }
                     tally.frames_good += 1;
                     out.push_back(Stamped {
                         t_ns: m.host_ns,
-                        value: self.sample(&f),
+                        value,
                     });
                 }
                 Err(_) => {

@@ -3,6 +3,17 @@
 //! `[k·period, (k+1)·period)`. A frame is handed on when a packet from a later window arrives
 //! (or on `flush`). Lost packets are seen in the `udp_cnt` sequence (wrapping u16); a packet
 //! from an already-closed window is late and dropped.
+//!
+//! The sensor's clock is not trusted to be steady (a HAP falls back from PTP/gPTP to the time
+//! since power-on when it loses its master; a corrupt or forged packet can carry any time):
+//! - a packet more than [`LivoxAssembler::jump_ns`] away from the last one is held back
+//!   (`rejected`); if the next one agrees with it the clock has stepped: the windows start
+//!   again on the new time base (`resyncs`, logged); if not, it was a lone bad packet;
+//! - [`LATE_RESET`] late packets in a row also restart the windows (a step back smaller
+//!   than the jump threshold);
+//! - a frame holds at most [`LivoxAssembler::point_cap`] points (twice the nominal count);
+//!   packets beyond it are dropped and counted (`rejected`), so memory stays bounded whatever
+//!   arrives in one window.
 
 use super::packet::{DataType, LivoxImu, LivoxPacketError, parse};
 use crate::clock::ClockMap;
@@ -13,6 +24,9 @@ use std::collections::VecDeque;
 
 /// HAP lines: the point index modulo 6 is the laser that fired (livox_ros_driver2).
 const HAP_LINES: u64 = 6;
+
+/// Late packets in a row that restart the frame windows.
+pub const LATE_RESET: u32 = 100;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct LivoxFrame {
@@ -50,13 +64,30 @@ pub struct LivoxAssembler {
     ready: VecDeque<LivoxFrame>,
     imu: VecDeque<LivoxImu>,
     tally: HealthSnapshot,
+    point_cap: usize,
+    jump_ns: u64,
+    /// Sensor time of the last packet taken.
+    last_t0: Option<u64>,
+    /// A packet far from `last_t0`, waiting for a second one to confirm a clock step.
+    jump_candidate: Option<u64>,
+    late_run: u32,
 }
+
+/// A HAP's point rate, first return (Livox HAP datasheet: 452 000 points/s).
+pub const HAP_POINTS_PER_S: u64 = 452_000;
 
 impl LivoxAssembler {
     /// `period_ns`: frame length (100 ms for 10 Hz). `verify_crc`: check each packet's CRC-32.
     pub fn new(period_ns: u64, verify_crc: bool) -> Self {
+        let period_ns = period_ns.max(1);
         Self {
-            period_ns: period_ns.max(1),
+            point_cap: (2 * HAP_POINTS_PER_S as u128 * period_ns as u128 / 1_000_000_000) as usize,
+            // Ten frames, at least a second: far beyond any packet's lateness on a LAN.
+            jump_ns: (10 * period_ns).max(1_000_000_000),
+            last_t0: None,
+            jump_candidate: None,
+            late_run: 0,
+            period_ns,
             verify_crc,
             current: None,
             last_udp_cnt: None,
@@ -92,10 +123,37 @@ impl LivoxAssembler {
             return;
         }
         let t0 = h.timestamp_ns;
+        if let Some(last) = self.last_t0
+            && t0.abs_diff(last) > self.jump_ns
+        {
+            match self.jump_candidate {
+                Some(c) if t0.abs_diff(c) <= self.jump_ns => {
+                    tracing::warn!(
+                        "Livox: sensor clock stepped by {:.3} s: frame windows restarted",
+                        (t0 as f64 - last as f64) * 1e-9
+                    );
+                    self.restart_windows();
+                }
+                _ => {
+                    self.jump_candidate = Some(t0);
+                    self.tally.rejected += 1;
+                    return;
+                }
+            }
+        } else {
+            self.jump_candidate = None;
+        }
         if t0 < self.closed_before_ns {
             self.tally.late += 1;
-            return;
+            self.late_run += 1;
+            if self.late_run < LATE_RESET {
+                return;
+            }
+            tracing::warn!("Livox: {LATE_RESET} late packets in a row: frame windows restarted");
+            self.restart_windows();
         }
+        self.late_run = 0;
+        self.last_t0 = Some(t0);
         let mut lost_here = 0;
         if let Some(prev) = self.last_udp_cnt {
             let missing = h.udp_cnt.wrapping_sub(prev).wrapping_sub(1);
@@ -116,11 +174,11 @@ impl LivoxAssembler {
         {
             self.finish();
         }
-        let period = self.period_ns;
+        let (period, cap) = (self.period_ns, self.point_cap);
         let f = self.current.get_or_insert_with(|| LivoxFrame {
             start_time_ns: window,
             period_ns: period,
-            points: Vec::with_capacity(45_200),
+            points: Vec::with_capacity(cap / 2),
             packets: 0,
             packets_lost: 0,
             time_type: h.time_type,
@@ -129,7 +187,15 @@ impl LivoxAssembler {
         });
         f.packets += 1;
         f.packets_lost += lost_here;
+        if f.points.len() >= cap {
+            self.tally.rejected += 1;
+            return;
+        }
         for (i, p) in pkt.points().enumerate() {
+            if f.points.len() >= cap {
+                self.tally.rejected += 1;
+                break;
+            }
             // A packet may straddle the window end; its tail still belongs to this frame,
             // which keeps every point exactly once (t_ns may then exceed the period).
             let dt = p.t_ns.saturating_sub(window);
@@ -149,6 +215,11 @@ impl LivoxAssembler {
         self.ready.pop_front()
     }
 
+    /// Most points one frame holds: twice the nominal count.
+    pub fn point_cap(&self) -> usize {
+        self.point_cap
+    }
+
     /// IMU samples decoded so far, oldest first.
     pub fn next_imu(&mut self) -> Option<LivoxImu> {
         self.imu.pop_front()
@@ -160,6 +231,20 @@ impl LivoxAssembler {
 
     pub fn take_tally(&mut self) -> HealthSnapshot {
         std::mem::take(&mut self.tally)
+    }
+
+    /// A new time base: the frame in progress is handed on, nothing counts as late.
+    fn restart_windows(&mut self) {
+        self.finish();
+        self.closed_before_ns = 0;
+        self.jump_candidate = None;
+        self.late_run = 0;
+        self.tally.resyncs += 1;
+    }
+
+    /// How far apart two packets' times may be before one of them is a jump.
+    pub fn jump_ns(&self) -> u64 {
+        self.jump_ns
     }
 
     fn finish(&mut self) {

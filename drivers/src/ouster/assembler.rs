@@ -12,11 +12,17 @@
 //! - wholly missing frames (a jump in frame id) count their packets as gaps, as do the missing
 //!   packets of a partial frame; a change of init id (sensor re-initialised) is a resync;
 //! - authenticity: where the packet header carries them (every profile but LEGACY), a packet
-//!   whose serial number or init id differs from the metadata's (`prod_sn`,
-//!   `initialization_id`) is another sensor's, or a forgery: counted (`packets_foreign`, and as
-//!   a bad frame in the health tally) and dropped, as the SDK's pcap and sensor sources count
-//!   an "id error" and skip it. LEGACY packets carry neither; for them only the source's check
-//!   of the sender address stands between a rogue host and the estimator.
+//!   whose serial number differs from the metadata's (`prod_sn`) is another sensor's, or a
+//!   forgery: counted (`packets_foreign`, and as a bad frame in the health tally) and dropped,
+//!   as the SDK's pcap and sensor sources count an "id error" and skip it. LEGACY packets
+//!   carry no serial number; for them only the source's check of the sender address stands
+//!   between a rogue host and the estimator;
+//! - re-initialisation: the init id changes whenever the sensor re-initialises (power cycle,
+//!   config change, firmware restart), so the metadata's `initialization_id` is only the
+//!   first one expected. Packets of the configured serial number with another init id are
+//!   held back (dropped, counted as `packets_reinit`) until [`ADOPT_AFTER`] in a row agree on
+//!   the new id; then it is adopted (logged, one resync). A lone forged packet cannot switch
+//!   it; a sensor that really re-initialised streams again after a few milliseconds.
 
 use super::frame::LidarFrame;
 use super::metadata::SensorInfo;
@@ -30,6 +36,11 @@ use std::collections::VecDeque;
 /// Jumps in frame id longer than this are a restart, not lost frames (at 20 Hz: 50 s).
 const MAX_FRAME_GAP: u16 = 1000;
 
+/// Consecutive packets with one new init id (and the configured serial number) that make it
+/// the sensor's: a quarter of the smallest frame (512 columns, 16 per packet: 32 packets),
+/// a few milliseconds of stream in any mode.
+pub const ADOPT_AFTER: u32 = 8;
+
 /// Counts beyond the shared health counters, for the decode report.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct AssemblyStats {
@@ -38,8 +49,23 @@ pub struct AssemblyStats {
     pub packets_lost: u64,
     pub frames_lost: u64,
     pub columns_skipped: u64,
-    /// Packets whose serial number or init id is not the metadata's (dropped).
+    /// Packets whose serial number is not the metadata's (dropped).
     pub packets_foreign: u64,
+    /// Packets of a new init id held back until it was adopted (dropped).
+    pub packets_reinit: u64,
+    /// Init ids adopted after a re-initialisation of the sensor.
+    pub reinits: u64,
+}
+
+/// What the identity check says about one packet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Verdict {
+    Accept,
+    Foreign,
+    /// The configured sensor under a new init id, not yet adopted.
+    Reinit,
+    /// The new init id has been seen often enough: adopted from this packet on.
+    Adopted { from: Option<u32> },
 }
 
 /// The identity packets must carry (eUDP header): what the metadata says, where it says it.
@@ -47,6 +73,8 @@ pub struct AssemblyStats {
 struct Identity {
     prod_sn: Option<u64>,
     init_id: Option<u32>,
+    /// A new init id and how many packets in a row carried it.
+    pending: Option<(u32, u32)>,
 }
 
 impl Identity {
@@ -55,6 +83,7 @@ impl Identity {
             return Self {
                 prod_sn: None,
                 init_id: None,
+                pending: None,
             };
         }
         let prod_sn = info.prod_sn.trim().parse::<u64>().ok();
@@ -73,11 +102,29 @@ impl Identity {
         Self {
             prod_sn,
             init_id: info.init_id,
+            pending: None,
         }
     }
 
-    fn accepts(&self, sn: u64, init: u32) -> bool {
-        self.prod_sn.is_none_or(|s| s == sn) && self.init_id.is_none_or(|i| i == init)
+    fn check(&mut self, sn: u64, init: u32) -> Verdict {
+        if self.prod_sn.is_some_and(|s| s != sn) {
+            return Verdict::Foreign;
+        }
+        if self.init_id.is_none_or(|i| i == init) {
+            self.pending = None;
+            return Verdict::Accept;
+        }
+        let n = match self.pending {
+            Some((p, n)) if p == init => n + 1,
+            _ => 1,
+        };
+        if n < ADOPT_AFTER {
+            self.pending = Some((init, n));
+            return Verdict::Reinit;
+        }
+        let from = self.init_id.replace(init);
+        self.pending = None;
+        Verdict::Adopted { from }
     }
 }
 
@@ -143,10 +190,25 @@ impl FrameAssembler {
             }
         };
         let (init, fid) = (pkt.header.init_id, pkt.header.frame_id);
-        if !self.identity.accepts(pkt.header.prod_sn, init) {
-            self.stats.packets_foreign += 1;
-            self.tally.bad_frame += 1;
-            return;
+        match self.identity.check(pkt.header.prod_sn, init) {
+            Verdict::Accept => {}
+            Verdict::Foreign => {
+                self.stats.packets_foreign += 1;
+                self.tally.bad_frame += 1;
+                return;
+            }
+            Verdict::Reinit => {
+                self.stats.packets_reinit += 1;
+                return;
+            }
+            Verdict::Adopted { from } => {
+                self.stats.reinits += 1;
+                tracing::warn!(
+                    "Ouster {}: re-initialised (init id {} → {init}): adopted, frames flow again",
+                    pkt.header.prod_sn,
+                    from.map_or("unknown".to_string(), |f| f.to_string())
+                );
+            }
         }
         if self.last_done == Some((init, fid)) {
             self.tally.late += 1;

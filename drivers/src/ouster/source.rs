@@ -39,8 +39,9 @@ pub trait PacketAssembler {
 /// A source of assembled LiDAR frames.
 pub trait LidarSource {
     type Frame;
-    /// The next frame. `Ok(None)`: end of a recording, or, live, no packet for the idle
-    /// timeout (call again to keep waiting).
+    /// The next frame. `Ok(None)`: end of a recording, or, live, no frame within the idle
+    /// timeout (silence, or datagrams that finish none: a foreign flood, a sensor whose
+    /// packets are refused); call again to keep waiting.
     fn next_frame(&mut self) -> Result<Option<Self::Frame>>;
     fn health(&self) -> HealthSnapshot;
     /// Gives a frame's buffers back so the next frame does not allocate.
@@ -57,6 +58,9 @@ pub struct UdpLidarSource<A: PacketAssembler> {
     buf: Vec<u8>,
     /// Datagrams from any other source address are dropped (`None`: all are read).
     sensor: Option<IpAddr>,
+    /// A call returns after this long without a frame, however many datagrams arrive, so the
+    /// driver thread sees its stop flag whatever the network sends.
+    idle_timeout: Duration,
 }
 
 /// Receive buffer asked of the kernel: ~0.5 s of an OS-128 at 2048×10 (the kernel caps it at
@@ -94,6 +98,7 @@ impl<A: PacketAssembler> UdpLidarSource<A> {
             host: HostClock::new()?,
             buf: vec![0; 65_536],
             sensor: None,
+            idle_timeout,
         })
     }
 
@@ -121,12 +126,18 @@ impl<A: PacketAssembler> LidarSource for UdpLidarSource<A> {
     type Frame = A::Frame;
 
     fn next_frame(&mut self) -> Result<Option<A::Frame>> {
+        let deadline = std::time::Instant::now() + self.idle_timeout;
         loop {
             if let Some(mut f) = self.assembler.next_frame() {
                 if self.assembler.stamp(&mut f, &mut self.clock) {
                     self.health.add_late(1);
                 }
                 return Ok(Some(f));
+            }
+            // Checked on every datagram: a stream that never completes a frame (a flood from
+            // another host, a sensor whose packets are all refused) must not hold the thread.
+            if std::time::Instant::now() >= deadline {
+                return Ok(None);
             }
             match self.socket.recv_from(&mut self.buf) {
                 Ok((_, from)) if self.sensor.is_some_and(|ip| ip != from.ip()) => {
