@@ -336,22 +336,31 @@ fn packets_of_another_sensor_or_session_are_counted_and_dropped() {
     }
     assert_eq!(asm.stats().packets_foreign, 0);
     assert!(asm.next_frame().unwrap().is_complete());
-    // The same bytes, but the metadata is another sensor's (serial) or another session's
-    // (init id, which changes at every sensor restart): nothing gets through.
+    // The same bytes, but the metadata is another sensor's (serial): nothing gets through.
     let mut other_sn = genuine.clone();
     other_sn.prod_sn = "122246000293".into();
+    let mut asm = FrameAssembler::new(&other_sn, false);
+    for p in &packets {
+        asm.push(p, 0);
+    }
+    asm.flush();
+    assert!(asm.next_frame().is_none(), "no frame from a foreign sensor");
+    assert_eq!(asm.stats().packets_foreign, packets.len() as u64);
+    assert_eq!(asm.take_tally().bad_frame, packets.len() as u64);
+    // Another session of the same sensor (the init id changes at every restart of the
+    // sensor): adopted after ADOPT_AFTER packets, the rest of the frame gets through.
     let mut other_init = genuine.clone();
     other_init.init_id = genuine.init_id.map(|i| i ^ 1);
-    for info in [other_sn, other_init] {
-        let mut asm = FrameAssembler::new(&info, false);
-        for p in &packets {
-            asm.push(p, 0);
-        }
-        asm.flush();
-        assert!(asm.next_frame().is_none(), "no frame from a foreign sensor");
-        assert_eq!(asm.stats().packets_foreign, packets.len() as u64);
-        assert_eq!(asm.take_tally().bad_frame, packets.len() as u64);
+    let mut asm = FrameAssembler::new(&other_init, false);
+    for p in &packets {
+        asm.push(p, 0);
     }
+    asm.flush();
+    let held = u64::from(minenav_drivers::ouster::assembler::ADOPT_AFTER - 1);
+    assert_eq!(asm.stats().packets_foreign, 0);
+    assert_eq!((asm.stats().packets_reinit, asm.stats().reinits), (held, 1));
+    let f = asm.next_frame().expect("frames again after the re-initialisation");
+    assert_eq!(f.packets_lost() as u64, held);
     // A forged packet (valid layout, wrong serial number in header bytes 7..12) among the
     // genuine ones is dropped alone; the frame still completes.
     let mut asm = FrameAssembler::new(&genuine, false);

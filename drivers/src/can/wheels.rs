@@ -83,6 +83,12 @@ fn counter_from_config(name: &str, c: &SignalConfig) -> Result<Counter> {
         "wheels.{name}.bit_offset must be 0..=7, got {}",
         c.bit_offset
     );
+    // A CAN FD frame has at most 64 data bytes; a larger offset would also wrap `* 8`.
+    ensure!(
+        c.byte_offset < 64,
+        "wheels.{name}.byte_offset must be 0..=63 (a CAN FD frame has 64 bytes), got {}",
+        c.byte_offset
+    );
     let start_bit = match c.byte_order {
         ByteOrder::Little => c.byte_offset * 8 + u16::from(c.bit_offset),
         ByteOrder::Big => c.byte_offset * 8 + 7 - u16::from(c.bit_offset),
