@@ -2,6 +2,16 @@
 //! gyrocompassing, GNSS fixes, spheres and tags are gathered for the start position, and at the
 //! end the filter is built — its prior in the error state's own frame — and refined by running
 //! the buffered samples through it again with zero-velocity updates.
+//!
+//! Standstill: a daemon restarted by its watchdog may come up in a moving vehicle, so the
+//! static period is checked, not assumed. The IMU samples are averaged in blocks of the ZUPT
+//! window; a block whose mean gyro or specific force departs from the period's mean so far by
+//! more than the ZUPT thresholds is motion (a turn, a speed change: noise averages out over a
+//! block, motion does not), and a wheel interval with pulses is motion. Motion restarts the
+//! static period (counted `alignment_restarts`, flagged NOT_STILL). When the configuration has
+//! live wheels the period also needs one still wheel interval before it may end, and it may end
+//! early on wheel motion (the "shorter period") only after one: a vehicle at constant speed
+//! looks still to the IMU alone.
 
 use super::{Counters, Logged, PoseEstimate, StartReport, ZUPT_PERIOD_NS, status};
 use crate::config::{Config, PositionSource};
@@ -17,6 +27,7 @@ use crate::targets::start::{SightingAccumulator, StartFix, Tag, start_from_targe
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3};
 
 pub struct Alignment {
+    still: StandstillTest,
     acc: StaticAccumulator,
     buffer: Vec<ImuSample>,
     gnss: Vec<Vector3<f64>>,
@@ -38,9 +49,78 @@ pub struct Aligned {
     pub last_zupt: i64,
 }
 
-impl Alignment {
-    pub fn new(capacity: usize) -> Self {
+/// The IMU side of the standstill test: block means against the period's mean.
+struct StandstillTest {
+    block: usize,
+    gyro_threshold: f64,
+    accel_threshold: f64,
+    /// The current block: sums and count.
+    bg: Vector3<f64>,
+    ba: Vector3<f64>,
+    bn: usize,
+    /// Finished blocks of this static period.
+    tg: Vector3<f64>,
+    ta: Vector3<f64>,
+    tn: usize,
+    /// A wheel interval without pulses was seen in this period.
+    wheels_still: bool,
+    /// The last restart was for motion (until a block or wheel interval shows standstill).
+    moving: bool,
+}
+
+impl StandstillTest {
+    fn new(cfg: &Config) -> Self {
         Self {
+            block: (cfg.filter.zupt_window_s * cfg.imu.rate_hz).round().max(2.0) as usize,
+            gyro_threshold: cfg.filter.zupt_gyro_threshold,
+            accel_threshold: cfg.filter.zupt_accel_threshold,
+            bg: Vector3::zeros(),
+            ba: Vector3::zeros(),
+            bn: 0,
+            tg: Vector3::zeros(),
+            ta: Vector3::zeros(),
+            tn: 0,
+            wheels_still: false,
+            moving: false,
+        }
+    }
+
+    /// Adds a sample; false when a finished block shows motion.
+    fn add(&mut self, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> bool {
+        self.bg += gyro;
+        self.ba += accel;
+        self.bn += 1;
+        if self.bn < self.block {
+            return true;
+        }
+        let (mg, ma) = (self.bg / self.bn as f64, self.ba / self.bn as f64);
+        let still = self.tn == 0 || {
+            let n = self.tn as f64;
+            (mg - self.tg / n).amax() <= self.gyro_threshold
+                && (ma - self.ta / n).amax() <= self.accel_threshold
+        };
+        if still {
+            self.tg += mg;
+            self.ta += ma;
+            self.tn += 1;
+            self.moving = false;
+        }
+        self.bg = Vector3::zeros();
+        self.ba = Vector3::zeros();
+        self.bn = 0;
+        still
+    }
+}
+
+/// Whether the configuration has live wheels (`minenav run` with `[wheel.can]`).
+fn live_wheels(cfg: &Config) -> bool {
+    cfg.enable.wheels && cfg.wheel.can.is_some()
+}
+
+impl Alignment {
+    pub fn new(capacity: usize, cfg: &Config) -> Self {
+        Self {
+            still: StandstillTest::new(cfg),
             acc: StaticAccumulator::default(),
             buffer: Vec::with_capacity(capacity),
             gnss: Vec::new(),
@@ -52,9 +132,50 @@ impl Alignment {
         }
     }
 
-    pub fn add_imu(&mut self, s: &ImuSample) {
+    /// Adds a static sample; false if the IMU shows motion: the caller restarts the period.
+    pub fn add_imu(&mut self, s: &ImuSample) -> bool {
+        if !self.still.add(&s.gyro, &s.accel) {
+            return false;
+        }
         self.acc.add(s.t, &s.gyro, &s.accel);
         self.buffer.push(*s);
+        true
+    }
+
+    /// A still wheel interval in this period.
+    pub fn wheels_still(&mut self) {
+        self.still.wheels_still = true;
+        self.still.moving = false;
+    }
+
+    /// The period restarts because the vehicle moves: what was gathered goes, the flag stays
+    /// until standstill is seen again. The buffer keeps its capacity (no allocation).
+    pub fn restart_for_motion(&mut self, cfg: &Config) {
+        let mut buffer = std::mem::take(&mut self.buffer);
+        buffer.clear();
+        *self = Self {
+            buffer,
+            ..Self::new(0, cfg)
+        };
+        self.still.moving = true;
+    }
+
+    /// The period was restarted for motion and no standstill has been seen since.
+    pub fn moving(&self) -> bool {
+        self.still.moving
+    }
+
+    /// Long enough, and the wheels (if live) have shown standstill.
+    pub fn complete(&self, cfg: &Config) -> bool {
+        self.duration_s() >= cfg.alignment.static_duration_s
+            && (!live_wheels(cfg) || self.still.wheels_still)
+    }
+
+    /// On wheel motion: whether the period so far may serve (long enough, and the wheels
+    /// were seen still in it), rather than restart.
+    pub fn may_end_early(&self, cfg: &Config) -> bool {
+        self.duration_s() >= 0.25 * cfg.alignment.static_duration_s.max(1.0)
+            && self.still.wheels_still
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -396,5 +517,82 @@ mod tests {
         assert!((cross - expect).amax() < 1e-18);
         assert!((cross[(0, 2)].abs() + cross[(1, 2)].abs()) > 0.0);
         assert!(p.cholesky().is_some(), "prior positive definite");
+    }
+}
+
+/// Error-state blocks a saved navigation state carries: δp, δθ, δv, δb_g, δb_a.
+pub const RESUME_DIM: usize = 15;
+
+/// A navigation state carried over a restart (`runtime/state_file.rs` reads and writes it):
+/// the filter's nominal state and the covariance of its navigation and bias blocks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Resume {
+    /// IMU time of the state, ns.
+    pub t: i64,
+    pub p: Vector3<f64>,
+    pub r: Matrix3<f64>,
+    pub v: Vector3<f64>,
+    pub b_g: Vector3<f64>,
+    pub b_a: Vector3<f64>,
+    pub scale: f64,
+    /// Covariance of (δp, δθ, δv, δb_g, δb_a) as the filter holds it (`idx` order).
+    pub cov: nalgebra::SMatrix<f64, RESUME_DIM, RESUME_DIM>,
+}
+
+impl Resume {
+    /// The state of a running filter at IMU time `t`.
+    pub fn of(f: &Eskf, t: i64) -> Self {
+        Self {
+            t,
+            p: f.x.nav.p,
+            r: f.x.nav.r,
+            v: f.x.nav.v,
+            b_g: f.x.b_g,
+            b_a: f.x.b_a,
+            scale: f.x.scale,
+            cov: f.p.fixed_view::<RESUME_DIM, RESUME_DIM>(0, 0).into_owned(),
+        }
+    }
+}
+
+/// The filter resumed from `r` at the first sample after the restart, `at`: the vehicle is
+/// taken to have kept its velocity over the outage (position moved on by v · gap), and the
+/// covariance grows for what it may have done instead (`daemon.resume_sigma_*`): velocity
+/// variance + σ_v², position + (σ_v · gap)², attitude + (σ_ω · gap)². The LiDAR map and the
+/// wheel scale start from the prior, as after an alignment.
+pub fn resumed(cfg: &Config, frame: &EnuFrame, r: &Resume, at: &ImuSample) -> Aligned {
+    let gap = (at.t.saturating_sub(r.t)).max(0) as f64 * 1e-9;
+    let zero = Matrix3::zeros();
+    let mut p = prior(cfg, &r.r, &zero, &zero, &Vector3::zeros());
+    p.fixed_view_mut::<RESUME_DIM, RESUME_DIM>(0, 0)
+        .copy_from(&r.cov);
+    let (sv, sw) = (
+        cfg.daemon.resume_sigma_speed_mps,
+        cfg.daemon.resume_sigma_rate_rad_s,
+    );
+    for k in 0..3 {
+        p[(idx::V + k, idx::V + k)] += sv * sv;
+        p[(idx::P + k, idx::P + k)] += (sv * gap).powi(2);
+        p[(idx::TH + k, idx::TH + k)] += (sw * gap).powi(2);
+    }
+    let mut state = State::new(r.p + r.v * gap, r.r, r.v);
+    state.b_g = r.b_g;
+    state.b_a = r.b_a;
+    state.scale = r.scale;
+    let mech = Mechanization::new(frame.clone(), cfg.enable.earth_rate);
+    let noise = ProcessNoise::from_config(&cfg.imu, &cfg.wheel, &cfg.lidar_odometry);
+    let filter = Eskf::new(state, p, mech, noise);
+    let pos = filter.x.nav.p;
+    let report = StartReport {
+        source: "resumed".into(),
+        position_m: [pos.x, pos.y, pos.z],
+        sigma_m: [0, 1, 2].map(|k| filter.p[(idx::P + k, idx::P + k)].sqrt()),
+        ..StartReport::default()
+    };
+    Aligned {
+        filter,
+        report,
+        at: *at,
+        last_zupt: i64::MIN,
     }
 }

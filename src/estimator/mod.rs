@@ -30,6 +30,7 @@ use crate::sensors::{
     GnssFix, ImuSample, LidarScan, Measurement, TargetBeacon, TimeNs, WheelTicks,
 };
 use alignment::Alignment;
+pub use alignment::{RESUME_DIM, Resume};
 use anyhow::Result;
 use lidar::{LidarOdometry, ScanReport};
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
@@ -52,6 +53,11 @@ pub mod status {
     pub const LIDAR_DEGENERATE: u32 = 1 << 3;
     /// Given after the fact: a static-period pose sent once the start position was known.
     pub const BACKFILLED: u32 = 1 << 4;
+    /// Aligning, but the vehicle moves (IMU or wheels): the static period waits for
+    /// standstill (`alignment.rs`).
+    pub const NOT_STILL: u32 = 1 << 5;
+    /// Navigating from a state saved before a restart, not from an alignment.
+    pub const RESUMED: u32 = 1 << 6;
 }
 
 /// What the estimator says about each IMU instant.
@@ -104,6 +110,8 @@ pub struct Counters {
     pub beacon_invalid: u64,
     /// Spheres detected in the scans of the static period.
     pub target_detections: u64,
+    /// Static periods restarted because the IMU or the wheels showed motion.
+    pub alignment_restarts: u64,
     /// Bright clusters the detector did not take as targets, by reason.
     pub target_rejections: crate::targets::DetectorRejections,
     /// The LiDAR frontend's own counters.
@@ -190,6 +198,9 @@ pub struct Estimator {
     /// Give provisional poses while aligning (see [`Estimator::set_provisional_poses`]).
     provisional_poses: bool,
     logged: Logged,
+    /// A saved state to navigate from at the next IMU sample ([`Estimator::resume_from`]).
+    resume: Option<Resume>,
+    resumed: bool,
 }
 
 impl Estimator {
@@ -204,7 +215,10 @@ impl Estimator {
         Ok(Self {
             gate: WheelGate::new(cfg)?,
             frame,
-            phase: Phase::Aligning(Box::new(Alignment::new(Self::static_capacity(cfg)))),
+            phase: Phase::Aligning(Box::new(Alignment::new(
+                Self::static_capacity(cfg),
+                cfg,
+            ))),
             last_imu: None,
             odometer: WheelOdometer::new(&cfg.wheel),
             detector: ZeroVelocityDetector::new(
@@ -222,8 +236,23 @@ impl Estimator {
             },
             provisional_poses: false,
             logged: Logged::default(),
+            resume: None,
+            resumed: false,
             cfg: cfg.clone(),
         })
+    }
+
+    /// Navigates from a state saved before a restart (from the next IMU sample on, flagged
+    /// RESUMED) instead of aligning. Ignored once aligned.
+    pub fn resume_from(&mut self, r: Resume) {
+        if matches!(self.phase, Phase::Aligning(_)) {
+            self.resume = Some(r);
+        }
+    }
+
+    /// Whether the navigation was resumed from a saved state.
+    pub fn resumed(&self) -> bool {
+        self.resumed
     }
 
     /// Live use: while aligning with a configured start, give a pose per sample — the start
@@ -331,9 +360,29 @@ impl Estimator {
         self.counters.imu_samples += 1;
         self.detector.push_imu(&s.gyro, &s.accel);
         self.last_imu = Some(*s);
+        if let Some(r) = self.resume.take() {
+            let aligned = alignment::resumed(&self.cfg, &self.frame, &r, s);
+            tracing::info!(
+                "resumed from the saved state of {:.1} s ago: no alignment",
+                (s.t - r.t) as f64 * 1e-9
+            );
+            self.resumed = true;
+            self.navigate(aligned);
+            if let Some(e) = self.current_estimate() {
+                out(&e);
+            }
+            return;
+        }
         match &mut self.phase {
             Phase::Aligning(a) => {
-                a.add_imu(s);
+                if !a.add_imu(s) {
+                    self.counters.alignment_restarts += 1;
+                    self.logged.once(
+                        LOG_MOVED,
+                        "vehicle moving during alignment: restarting the static period",
+                    );
+                    a.restart_for_motion(&self.cfg);
+                }
                 if self.provisional_poses && Alignment::position_known(&self.cfg) {
                     let p = a.start_position(&self.cfg);
                     let r = a.provisional_attitude(&self.frame, &p);
@@ -344,11 +393,12 @@ impl Estimator {
                         angular_rate: Vector3::zeros(),
                         covariance: Matrix6::identity()
                             * self.cfg.alignment.position_sigma_m.powi(2),
-                        status: status::ALIGNING,
+                        status: status::ALIGNING
+                            | if a.moving() { status::NOT_STILL } else { 0 },
                         aligned: false,
                     });
                 }
-                if a.duration_s() >= self.cfg.alignment.static_duration_s {
+                if a.complete(&self.cfg) {
                     self.finish_alignment(out);
                 }
             }
@@ -373,6 +423,9 @@ impl Estimator {
         }
         if self.lidar.as_ref().is_some_and(|l| l.degenerate()) {
             bits |= status::LIDAR_DEGENERATE;
+        }
+        if self.resumed {
+            bits |= status::RESUMED;
         }
         Some(estimate_of(&n.filter, &n.at, bits))
     }
@@ -522,6 +575,11 @@ impl Estimator {
         let Some(aligned) = a.finish(&self.cfg, &self.frame, &mut self.counters, out) else {
             return;
         };
+        self.navigate(aligned);
+    }
+
+    /// Into the navigating phase with the filter the alignment (or a resume) built.
+    fn navigate(&mut self, aligned: alignment::Aligned) {
         self.start = Some(aligned.report);
         if let Some(l) = &mut self.lidar {
             l.start(aligned.at.t);
@@ -621,22 +679,23 @@ impl Estimator {
             }
         };
         self.detector.set_wheels_still(speed.still);
-        if let Phase::Aligning(a) = &self.phase
-            && !speed.still
-        {
-            // The vehicle moved before the static period was over: align with what we have.
-            if a.duration_s() >= 0.25 * self.cfg.alignment.static_duration_s.max(1.0) {
+        if let Phase::Aligning(a) = &mut self.phase {
+            if speed.still {
+                a.wheels_still();
+            } else if a.may_end_early(&self.cfg) {
+                // The vehicle moved before the static period was over: align with what we have.
                 self.logged.once(
                     LOG_MOVED,
                     "vehicle moved before the static period ended: aligning on the shorter period",
                 );
                 self.finish_alignment(out);
             } else {
+                self.counters.alignment_restarts += 1;
                 self.logged.once(
                     LOG_MOVED,
                     "vehicle moving during alignment: restarting the static period",
                 );
-                self.phase = Phase::Aligning(Box::new(Alignment::new(0)));
+                a.restart_for_motion(&self.cfg);
             }
         }
         if !self.cfg.enable.wheels {
