@@ -4,6 +4,8 @@
 //!
 //! `cargo bench --bench pose_latency` (N = 3000 samples at 200 Hz, ≈ 15 s). The daemon
 //! measured is `$MINENAV_BIN` if set (e.g. the static release binary), else the bench's own.
+//! `MINENAV_CHURN=1`: meanwhile a second subscriber (its own node, its own thread) connects
+//! and leaves every second, as consumers that restart do.
 
 #[path = "../tests/live_support/mod.rs"]
 mod live_support;
@@ -81,6 +83,26 @@ fn main() {
         last_seq = Some(s.seq);
     }
     let first_seq = last_seq.unwrap() + 1;
+    let churn_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let churn = std::env::var_os("MINENAV_CHURN").map(|_| {
+        let (stop, prefix) = (Arc::clone(&churn_stop), prefix.clone());
+        std::thread::spawn(move || {
+            let mut cycles = 0u32;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let node = iceoryx2::prelude::NodeBuilder::new()
+                    .create::<iceoryx2::prelude::ipc::Service>()
+                    .unwrap();
+                let sub = open_pose_subscriber(&node, &prefix).unwrap();
+                std::thread::sleep(Duration::from_millis(500));
+                while sub.receive().unwrap().is_some() {}
+                drop(sub);
+                drop(node);
+                cycles += 1;
+                std::thread::sleep(Duration::from_millis(500));
+            }
+            cycles
+        })
+    });
     let written: Arc<Mutex<Vec<Instant>>> = Arc::new(Mutex::new(Vec::with_capacity(N)));
     let writer = {
         let written = Arc::clone(&written);
@@ -113,6 +135,8 @@ fn main() {
         }
     }
     let _imu = writer.join().unwrap();
+    churn_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let churned = churn.map(|t| t.join().unwrap());
     let _ = Command::new("kill").arg(daemon.id().to_string()).status();
     let _ = daemon.wait();
     let written = written.lock().unwrap();
@@ -125,8 +149,11 @@ fn main() {
     lat.sort_by(f64::total_cmp);
     let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
     println!(
-        "pose latency, last byte written → pose received (N = {N} at {RATE_HZ} Hz): \
+        "pose latency, last byte written → pose received (N = {N} at {RATE_HZ} Hz{}): \
          p50 {:.0} µs, p90 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+        churned.map_or(String::new(), |c| format!(
+            ", a second subscriber connected and left {c} times"
+        )),
         q(0.5),
         q(0.9),
         q(0.99),

@@ -17,11 +17,11 @@ import time
 
 import iceoryx2 as iox2
 
-PAYLOAD_VERSION = 2
+PAYLOAD_VERSION = 3
 
 
-class PoseV1(ctypes.Structure):
-    """minenav::PoseV1, byte for byte (docs/formats.md): 440 bytes, no padding."""
+class PoseV3(ctypes.Structure):
+    """minenav::PoseV3, byte for byte (docs/formats.md): 448 bytes, no padding."""
 
     _fields_ = [
         ("version", ctypes.c_uint32),
@@ -34,15 +34,16 @@ class PoseV1(ctypes.Structure):
         ("velocity_mps", ctypes.c_double * 3),
         ("angular_rate_rad_s", ctypes.c_double * 3),
         ("covariance", ctypes.c_double * 36),
+        ("instance_id", ctypes.c_uint64),
     ]
 
     @staticmethod
     def type_name() -> str:
-        """The name the Rust side declares (`#[type_name("minenav::PoseV1")]`)."""
-        return "minenav::PoseV1"
+        """The name the Rust side declares (`#[type_name("minenav::PoseV3")]`)."""
+        return "minenav::PoseV3"
 
 
-assert ctypes.sizeof(PoseV1) == 440
+assert ctypes.sizeof(PoseV3) == 448
 
 
 def prefix_from_config(path: str) -> str:
@@ -67,7 +68,7 @@ def open_services(node, prefix: str, deadline: float):
         try:
             pose = (
                 node.service_builder(name)
-                .publish_subscribe(PoseV1)
+                .publish_subscribe(PoseV3)
                 .open_with_attributes(version_verifier())
             )
             event = node.service_builder(name).event().open_with_attributes(version_verifier())
@@ -102,6 +103,7 @@ def main() -> int:
                     {
                         "t_ns": p.t_ns,
                         "seq": p.seq,
+                        "instance_id": p.instance_id,
                         "position_m": list(p.position_m),
                         "quaternion_xyzw": list(p.quaternion_xyzw),
                         "velocity_mps": list(p.velocity_mps),

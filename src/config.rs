@@ -303,12 +303,33 @@ impl Default for UwbConfig {
 pub struct DaemonConfig {
     /// iceoryx2 services are `<prefix>/pose` and `<prefix>/health`.
     pub service_prefix: String,
+    /// The iceoryx2 config file both the daemon and its consumers use (its `root-path` is
+    /// where the service registry lives); none: iceoryx2's own lookup (`config/iceoryx2.toml`,
+    /// the user's, `/etc/iceoryx2/iceoryx2.toml`, else built-in defaults under /tmp).
+    pub iceoryx2_config: Option<std::path::PathBuf>,
+    /// Where the navigation state is saved (1 Hz and on stop) and resumed from; none:
+    /// `$STATE_DIRECTORY/nav-state.json` under systemd (`StateDirectory=`), else not saved.
+    pub state_file: Option<std::path::PathBuf>,
+    /// A saved state older than this (host clock) is not resumed: the vehicle is aligned
+    /// afresh, s. Default 30.
+    pub resume_max_age_s: f64,
+    /// Resuming: 1σ of the speed the vehicle may have gained or lost while the daemon was
+    /// down, m/s (added to the velocity variance; × the outage to the position's). Default 1.
+    pub resume_sigma_speed_mps: f64,
+    /// Resuming: 1σ of the rate the vehicle may have turned at while down, rad/s (× the
+    /// outage to the attitude's variance). Default 0.05.
+    pub resume_sigma_rate_rad_s: f64,
 }
 
 impl Default for DaemonConfig {
     fn default() -> Self {
         Self {
             service_prefix: "minenav".into(),
+            iceoryx2_config: None,
+            state_file: None,
+            resume_max_age_s: 30.0,
+            resume_sigma_speed_mps: 1.0,
+            resume_sigma_rate_rad_s: 0.05,
         }
     }
 }
@@ -877,6 +898,101 @@ impl Config {
                 );
             }
         }
+        out.extend(self.daemon_problems());
+        out
+    }
+
+    /// The daemon's cross-checks (issue 17): keys that parse but cannot work together.
+    fn daemon_problems(&self) -> Vec<Problem> {
+        use Seg::*;
+        let mut out = Vec::new();
+        let mut check = |ok: bool, path: Vec<Seg>, message: String| {
+            if !ok {
+                out.push(Problem { path, message });
+            }
+        };
+        let d = &self.daemon;
+        // iceoryx2 service names are at most 255 bytes; the longest is "<prefix>/health".
+        check(
+            !d.service_prefix.is_empty() && d.service_prefix.len() + "/health".len() <= 255,
+            vec![Key("daemon"), Key("service_prefix")],
+            format!(
+                "must be 1…{} bytes (an iceoryx2 service name is at most 255), got {}",
+                255 - "/health".len(),
+                d.service_prefix.len()
+            ),
+        );
+        for (k, v) in [
+            ("resume_max_age_s", d.resume_max_age_s),
+            ("resume_sigma_speed_mps", d.resume_sigma_speed_mps),
+            ("resume_sigma_rate_rad_s", d.resume_sigma_rate_rad_s),
+        ] {
+            check(
+                v.is_finite() && v >= 0.0,
+                vec![Key("daemon"), Key(k)],
+                "must be a non-negative number".into(),
+            );
+        }
+        let i = &self.imu;
+        if i.device.is_some() {
+            // Both rates say how often a sample comes: the filter's noise discretisation and
+            // gap checks use one, the KVH's delta-mode scaling and clock the other.
+            check(
+                (i.kvh.rate_hz - i.rate_hz).abs() <= 1e-6 * i.rate_hz,
+                vec![Key("imu"), Key("kvh"), Key("rate_hz")],
+                format!(
+                    "{} Hz differs from `imu.rate_hz` = {} Hz: both are the unit's data rate (=DR)",
+                    i.kvh.rate_hz, i.rate_hz
+                ),
+            );
+        }
+        for (k, dev, baud) in [
+            ("imu", i.device.is_some(), i.baud),
+            ("uwb", self.uwb.device.is_some(), self.uwb.baud),
+            ("gnss", self.gnss.device.is_some(), self.gnss.baud),
+        ] {
+            check(
+                !dev || baud > 0,
+                vec![Key(k), Key("baud")],
+                "must be a positive bit rate (e.g. 921600)".into(),
+            );
+        }
+        let mut ports: Vec<(usize, std::net::SocketAddr)> = Vec::new();
+        for (n, l) in self.lidars.iter().enumerate() {
+            let Some(addr) = l.address.as_deref().and_then(|a| a.parse().ok()) else {
+                continue;
+            };
+            let addr: std::net::SocketAddr = addr;
+            if let Some((m, _)) = ports.iter().find(|(_, a)| {
+                a.port() == addr.port()
+                    && (a.ip() == addr.ip() || a.ip().is_unspecified() || addr.ip().is_unspecified())
+            }) {
+                check(
+                    false,
+                    vec![Key("lidar"), Index(n), Key("address")],
+                    format!(
+                        "{addr} is also the address of [[lidar]] #{}: two LiDARs cannot share a UDP \
+                         port (the second bind fails, or steals the first's packets)",
+                        m + 1
+                    ),
+                );
+            }
+            ports.push((n, addr));
+        }
+        // Health reports MAX_DRIVERS drivers: the IMU, wheels, UWB, GNSS and the LiDARs.
+        let drivers = 1
+            + usize::from(self.wheel.can.is_some())
+            + usize::from(self.uwb.device.is_some())
+            + usize::from(self.gnss.device.is_some())
+            + self.lidars.len();
+        check(
+            drivers <= crate::runtime::payload::MAX_DRIVERS,
+            vec![Key("lidar")],
+            format!(
+                "{drivers} drivers configured, health reports at most {}",
+                crate::runtime::payload::MAX_DRIVERS
+            ),
+        );
         out
     }
 }

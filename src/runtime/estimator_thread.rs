@@ -82,6 +82,7 @@ impl DriverLink {
             device_errors: h.device_errors,
             foreign_packets: h.foreign,
             reconnects: h.reconnects,
+            rejected: h.rejected,
             queued: q.pushed.load(Ordering::Relaxed),
             queue_dropped: q.dropped_oldest.load(Ordering::Relaxed),
             queue_full_waits: q.full_waits.load(Ordering::Relaxed),
@@ -113,6 +114,11 @@ pub struct Progress {
     pub last_imu_t: std::sync::atomic::AtomicI64,
     /// The thread has ended (all sources finished, or stop).
     pub finished: AtomicBool,
+    /// Status bits of the last pose published.
+    pub status: std::sync::atomic::AtomicU32,
+    /// IMU samples the estimator has taken (whether or not they gave a pose: while aligning
+    /// without a known start position none do).
+    pub imu_samples: AtomicU64,
 }
 
 /// How often the health service publishes.
@@ -123,6 +129,9 @@ const IMU_BATCH: usize = 64;
 const IMU_SILENCE: Duration = Duration::from_millis(500);
 /// Entries of the reorder buffer (far more than waits between two IMU samples).
 const MERGE_CAPACITY: usize = 4096;
+/// After the IMU driver refused a reading (flagged invalid, out of range) the poses stay
+/// DEGRADED this long: the held samples are a guess.
+const IMU_REJECT_HOLD: Duration = Duration::from_secs(1);
 
 pub struct EstimatorLoop {
     estimator: Estimator,
@@ -140,6 +149,12 @@ pub struct EstimatorLoop {
     last_imu_host: Instant,
     last_status: u32,
     health: HealthPayload,
+    instance_id: u64,
+    /// Where the navigation state goes once per second (the state writer's slot).
+    state: Option<super::state_file::Slot>,
+    /// The IMU driver's `rejected` count as last seen, and when it last grew.
+    imu_rejected: u64,
+    imu_rejected_at: Option<Instant>,
 }
 
 impl EstimatorLoop {
@@ -174,7 +189,14 @@ impl EstimatorLoop {
             last_imu_t: TimeNs::MIN,
             last_imu_host: Instant::now(),
             last_status: 0,
-            health: HealthPayload::default(),
+            health: HealthPayload {
+                instance_id: wiring.instance_id,
+                ..HealthPayload::default()
+            },
+            instance_id: wiring.instance_id,
+            state: wiring.state.clone(),
+            imu_rejected: 0,
+            imu_rejected_at: None,
         }
     }
 
@@ -197,10 +219,12 @@ impl EstimatorLoop {
                 busy = true;
                 self.imu.last_data = Some(now);
                 self.last_imu_host = now;
+                self.progress.imu_samples.fetch_add(1, Ordering::Relaxed);
                 self.on_imu(m, sink, now);
             }
             if now >= next_health {
                 self.publish_health(sink, now);
+                self.save_state();
                 next_health = now + HEALTH_PERIOD;
             }
             if busy {
@@ -226,8 +250,22 @@ impl EstimatorLoop {
             self.estimator.handle(&m, &mut |_| {});
         }
         self.publish_health(sink, Instant::now());
+        self.save_state();
         self.progress.finished.store(true, Ordering::Release);
         self.estimator
+    }
+
+    /// Hands the writer a copy of the navigation state (no allocation, no I/O here).
+    fn save_state(&self) {
+        let (Some(slot), Some(f)) = (&self.state, self.estimator.filter()) else {
+            return;
+        };
+        if self.last_imu_t == TimeNs::MIN || !f.healthy() {
+            return;
+        }
+        if let Ok(mut s) = slot.lock() {
+            *s = Some(crate::estimator::Resume::of(f, self.last_imu_t));
+        }
     }
 
     fn feed_other(&mut self, m: Measurement) {
@@ -256,7 +294,7 @@ impl EstimatorLoop {
         self.last_imu_t = self.last_imu_t.max(s.t);
         let Some(e) = estimate else { return };
         let bits = self.sensor_bits(now);
-        let p = PublishedPose::from_estimator(
+        let mut p = PublishedPose::from_estimator(
             &e,
             &self.estimator,
             &self.frame,
@@ -265,24 +303,44 @@ impl EstimatorLoop {
             self.seq,
             bits,
         );
+        p.instance_id = self.instance_id;
+        if self.imu_degraded(now) && p.status & status::NAVIGATING != 0 {
+            p.status |= status::DEGRADED;
+        }
         self.seq += 1;
         self.last_status = p.status;
+        self.progress.status.store(p.status, Ordering::Relaxed);
         sink.pose(&PosePayload::from_pose(&p));
         self.progress.poses.fetch_add(1, Ordering::Relaxed);
         self.progress.aligned.store(e.aligned, Ordering::Relaxed);
         self.progress.last_imu_t.store(s.t, Ordering::Relaxed);
     }
 
+    /// Whether the IMU driver refused a reading within [`IMU_REJECT_HOLD`] (one atomic load).
+    fn imu_degraded(&mut self, now: Instant) -> bool {
+        let r = self.imu.health.rejected.load(Ordering::Relaxed);
+        if r != self.imu_rejected {
+            self.imu_rejected = r;
+            self.imu_rejected_at = Some(now);
+        }
+        self.imu_rejected_at
+            .is_some_and(|t| now.duration_since(t) <= IMU_REJECT_HOLD)
+    }
+
+    /// `_CONFIGURED` for every kind with a driver; `_OK` only if every driver of that kind
+    /// is fresh (one dead LiDAR of two clears `LIDAR_OK`, and so degrades the pose).
     fn sensor_bits(&self, now: Instant) -> u32 {
-        let mut bits = 0;
+        let (mut bits, mut stale) = (0, 0);
         for l in std::iter::once(&self.imu).chain(self.others.iter()) {
             let (ok, configured) = kind_bits(l.kind);
             bits |= configured;
             if l.fresh(now) {
                 bits |= ok;
+            } else {
+                stale |= ok;
             }
         }
-        bits
+        bits & !stale
     }
 
     fn publish_health(&mut self, sink: &mut dyn PoseSink, now: Instant) {

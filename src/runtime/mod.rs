@@ -16,6 +16,7 @@ pub mod published;
 pub mod publisher;
 pub mod queue;
 pub mod replay_feed;
+pub mod state_file;
 pub mod systemd;
 
 use crate::config::Config;
@@ -56,6 +57,8 @@ pub struct RunReport {
     /// Keyframes queued for the backend, and refused by its full queue.
     pub keyframes: u64,
     pub keyframes_refused: u64,
+    /// Navigation went on from the state saved before a restart.
+    pub resumed: bool,
 }
 
 /// Handles shared between the runtime's threads.
@@ -65,11 +68,31 @@ pub struct Wiring {
     pub cell: Arc<MapOdomCell>,
     pub keyframes: Arc<KeyframeQueue>,
     pub progress: Arc<Progress>,
+    /// Random per start: in every payload, so a consumer tells a restart from a `seq` wrap.
+    pub instance_id: u64,
+    /// Where the estimator thread leaves the navigation state for the state writer (live
+    /// runs with a state file only).
+    pub state: Option<state_file::Slot>,
+}
+
+/// A random non-zero id (getrandom(2); the clock and pid if the kernel has no entropy yet).
+fn new_instance_id() -> u64 {
+    let mut b = [0u8; 8];
+    // SAFETY: writes at most 8 bytes into `b`.
+    let n = unsafe { libc::getrandom(b.as_mut_ptr().cast(), b.len(), libc::GRND_NONBLOCK) };
+    let id = if n == 8 {
+        u64::from_ne_bytes(b)
+    } else {
+        (estimator_thread::wall_ns() as u64).rotate_left(17) ^ u64::from(std::process::id())
+    };
+    id.max(1)
 }
 
 impl Wiring {
     pub fn new(stop: Arc<AtomicBool>) -> Self {
         Self {
+            instance_id: new_instance_id(),
+            state: None,
             wake: Wake::new(),
             stop,
             cell: Arc::new(MapOdomCell::default()),
@@ -108,7 +131,11 @@ impl PoseSink for IceoryxSink {
 
 /// Runs the daemon until the input ends (replay) or `stop` is set (a signal).
 pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunReport> {
-    run_with(cfg, input, &Wiring::new(stop))
+    let mut wiring = Wiring::new(stop);
+    if matches!(input, Input::Live) && state_file::path(cfg).is_some() {
+        wiring.state = Some(Arc::default());
+    }
+    run_with(cfg, input, &wiring)
 }
 
 /// [`run`] on given handles: whoever holds `wiring` sees the keyframe queue (the backend's
@@ -123,6 +150,11 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
                 speed.is_finite() && *speed > 0.0,
                 "--speed must be a positive number, got {speed}"
             );
+            // A log that cannot be read fails the run here, with a non-zero exit, instead of
+            // ending it quietly on the feeder thread.
+            crate::log::LogReader::open(log)
+                .and_then(|r| r.messages().map(|_| ()))
+                .with_context(|| format!("--replay {}", log.display()))?;
             let (imu_tx, imu_h, l) = wiring.link("imu", kind::IMU, 0);
             imu_link = l;
             let mut mk = |name: &str, k: u32, i: u32| {
@@ -162,9 +194,19 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
             feeders = plan.drivers;
         }
     }
-    let estimator = Estimator::new(cfg)?;
+    let mut estimator = Estimator::new(cfg)?;
+    // A live restart within `daemon.resume_max_age_s` navigates on from the saved state.
+    let state_path = wiring.state.as_ref().and(state_file::path(cfg));
+    if let Some(path) = &state_path {
+        match state_file::read(path, cfg) {
+            Ok(Some(r)) => estimator.resume_from(r),
+            Ok(None) => {}
+            Err(e) => tracing::warn!("{e:#}: not resumed, aligning afresh"),
+        }
+    }
     let frame = crate::earth::EnuFrame::new(cfg.origin_geodetic());
     let prefix = cfg.daemon.service_prefix.clone();
+    let iox_config = cfg.daemon.iceoryx2_config.clone();
     let looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
     // The publisher's ports live on the estimator thread; it says whether it could create them
     // before any driver starts (a second daemon is refused here).
@@ -173,7 +215,7 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let estimator_thread: JoinHandle<Result<(Estimator, u64)>> = std::thread::Builder::new()
         .name("estimator".into())
         .spawn(move || {
-            let mut sink = match publisher::PosePublisher::create(&prefix) {
+            let mut sink = match publisher::PosePublisher::create(&prefix, iox_config.as_deref()) {
                 Ok(p) => {
                     let _ = ready_tx.send(Ok(()));
                     IceoryxSink(p)
@@ -197,6 +239,21 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         Err(_) => return Err(anyhow!("the estimator thread ended before publishing")),
     }
     let mut threads = Vec::new();
+    let writer_stop = Arc::new(AtomicBool::new(false));
+    let writer = match (&state_path, &wiring.state) {
+        (Some(path), Some(slot)) => {
+            let (path, cfg, slot, id) =
+                (path.clone(), cfg.clone(), Arc::clone(slot), wiring.instance_id);
+            let stop = Arc::clone(&writer_stop);
+            Some(
+                std::thread::Builder::new()
+                    .name("state-writer".into())
+                    .spawn(move || state_file::writer(path, cfg, slot, id, stop))
+                    .context("spawning the state writer")?,
+            )
+        }
+        _ => None,
+    };
     for (name, f) in feeders {
         let label = name.clone();
         let t = std::thread::Builder::new()
@@ -223,6 +280,19 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let (estimator, publish_failures) = estimator_thread
         .join()
         .map_err(|_| anyhow!("the estimator thread panicked"))??;
+    // The last state (the estimator thread left it on its way out) is written before exit.
+    writer_stop.store(true, Ordering::Relaxed);
+    if let Some(w) = writer {
+        let _ = w.join();
+    }
+    if let (Some(path), Some(slot)) = (&state_path, &wiring.state)
+        && let Some(r) = slot.lock().ok().and_then(|mut s| s.take())
+    {
+        match state_file::write(path, cfg, &r, wiring.instance_id) {
+            Ok(()) => tracing::info!("navigation state saved to {}", path.display()),
+            Err(e) => tracing::warn!("{e:#}"),
+        }
+    }
     Ok(RunReport {
         poses: wiring.progress.poses.load(Ordering::Relaxed),
         aligned: estimator.is_aligned(),
@@ -230,5 +300,6 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         publish_failures,
         keyframes: wiring.keyframes.accepted.load(Ordering::Relaxed),
         keyframes_refused: wiring.keyframes.refused.load(Ordering::Relaxed),
+        resumed: estimator.resumed(),
     })
 }

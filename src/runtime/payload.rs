@@ -9,12 +9,12 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout version of [`PosePayload`] and [`HealthPayload`]; also the services' `version`
 /// attribute. Bumped on any change of a field.
-pub const PAYLOAD_VERSION: u32 = 2;
+pub const PAYLOAD_VERSION: u32 = 3;
 
 /// Pose of the body frame I at IMU rate. Service `<prefix>/pose`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("minenav::PoseV1")]
+#[type_name("minenav::PoseV3")]
 pub struct PosePayload {
     /// [`PAYLOAD_VERSION`].
     pub version: u32,
@@ -36,6 +36,9 @@ pub struct PosePayload {
     pub angular_rate_rad_s: [f64; 3],
     /// Covariance of (δp in G [m], δθ in I [rad]), row-major 6×6. Zero while aligning.
     pub covariance: [f64; 36],
+    /// Random per daemon start: a new value means the daemon restarted (its `seq` starts
+    /// again at 0; `RESUMED` says whether it carried the navigation state over).
+    pub instance_id: u64,
 }
 
 impl PosePayload {
@@ -53,6 +56,7 @@ impl PosePayload {
             velocity_mps: [p.velocity.x, p.velocity.y, p.velocity.z],
             angular_rate_rad_s: [p.angular_rate.x, p.angular_rate.y, p.angular_rate.z],
             covariance: p.covariance,
+            instance_id: p.instance_id,
         }
     }
 }
@@ -75,7 +79,7 @@ pub mod kind {
 /// One driver's counters (all cumulative since start).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("minenav::DriverHealthV1")]
+#[type_name("minenav::DriverHealthV3")]
 pub struct DriverHealth {
     /// `kind::*`; 0 = unused slot.
     pub kind: u32,
@@ -100,12 +104,15 @@ pub struct DriverHealth {
     pub queue_full_waits: u64,
     /// ns since the estimator last took a measurement of this driver; −1 never.
     pub last_data_age_ns: i64,
+    /// Readings refused as implausible with a good checksum (flagged invalid by the sensor,
+    /// beyond its range, beyond a frame's point cap): held or dropped.
+    pub rejected: u64,
 }
 
 /// Health and counters at 1 Hz. Service `<prefix>/health`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("minenav::HealthV2")]
+#[type_name("minenav::HealthV3")]
 pub struct HealthPayload {
     pub version: u32,
     /// Status bits of the last pose.
@@ -136,6 +143,8 @@ pub struct HealthPayload {
     pub lidar_scans_unused: u64,
     pub beacons_unused: u64,
     pub target_detections: u64,
+    /// Static periods restarted because the vehicle moved.
+    pub alignment_restarts: u64,
     /// Keyframes queued for the backend.
     pub keyframes: u64,
     /// Keyframes refused by a full backend queue (the backend fell behind, or is not there).
@@ -143,6 +152,8 @@ pub struct HealthPayload {
     /// Number of valid entries of `drivers`.
     pub driver_count: u64,
     pub drivers: [DriverHealth; MAX_DRIVERS],
+    /// The pose's [`PosePayload::instance_id`].
+    pub instance_id: u64,
 }
 
 impl Default for HealthPayload {
@@ -172,10 +183,12 @@ impl Default for HealthPayload {
             lidar_scans_unused: 0,
             beacons_unused: 0,
             target_detections: 0,
+            alignment_restarts: 0,
             keyframes: 0,
             keyframes_refused: 0,
             driver_count: 0,
             drivers: [DriverHealth::default(); MAX_DRIVERS],
+            instance_id: 0,
         }
     }
 }
@@ -200,7 +213,114 @@ impl HealthPayload {
         self.lidar_scans_unused = c.lidar_scans_unused;
         self.beacons_unused = c.beacons_unused;
         self.target_detections = c.target_detections;
+        self.alignment_restarts = c.alignment_restarts;
     }
+}
+
+/// The names of the status bits, lowest first (docs/formats.md).
+pub fn status_names(bits: u32) -> Vec<&'static str> {
+    use super::published::status as s;
+    [
+        (s::ALIGNING, "ALIGNING"),
+        (s::NAVIGATING, "NAVIGATING"),
+        (s::DEGRADED, "DEGRADED"),
+        (s::LIDAR_DEGENERATE, "LIDAR_DEGENERATE"),
+        (s::TARGET_LOCKED, "TARGET_LOCKED"),
+        (s::RESUMED, "RESUMED"),
+        (s::NOT_STILL, "NOT_STILL"),
+        (s::IMU_OK, "IMU_OK"),
+        (s::WHEEL_OK, "WHEEL_OK"),
+        (s::LIDAR_OK, "LIDAR_OK"),
+        (s::UWB_OK, "UWB_OK"),
+        (s::GNSS_OK, "GNSS_OK"),
+        (s::IMU_CONFIGURED, "IMU_CONFIGURED"),
+        (s::WHEEL_CONFIGURED, "WHEEL_CONFIGURED"),
+        (s::LIDAR_CONFIGURED, "LIDAR_CONFIGURED"),
+        (s::UWB_CONFIGURED, "UWB_CONFIGURED"),
+        (s::GNSS_CONFIGURED, "GNSS_CONFIGURED"),
+    ]
+    .into_iter()
+    .filter(|(b, _)| bits & b != 0)
+    .map(|(_, n)| n)
+    .collect()
+}
+
+fn kind_name(k: u32) -> &'static str {
+    match k {
+        kind::IMU => "imu",
+        kind::WHEEL => "wheel",
+        kind::LIDAR => "lidar",
+        kind::UWB => "uwb",
+        kind::GNSS => "gnss",
+        kind::REPLAY => "replay",
+        _ => "none",
+    }
+}
+
+/// A health report as JSON (`minenav status --json`).
+pub fn health_json(h: &HealthPayload) -> serde_json::Value {
+    let n = (h.driver_count as usize).min(MAX_DRIVERS);
+    let drivers: Vec<_> = h.drivers[..n]
+        .iter()
+        .map(|d| {
+            serde_json::json!({
+                "kind": kind_name(d.kind), "index": d.index, "frames_good": d.frames_good,
+                "bad_crc": d.bad_crc, "resyncs": d.resyncs, "gaps": d.gaps, "late": d.late,
+                "bad_frame": d.bad_frame, "device_errors": d.device_errors,
+                "foreign_packets": d.foreign_packets, "reconnects": d.reconnects,
+                "rejected": d.rejected, "queued": d.queued, "queue_dropped": d.queue_dropped,
+                "queue_full_waits": d.queue_full_waits, "last_data_age_ns": d.last_data_age_ns,
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "version": h.version, "instance_id": format!("{:016x}", h.instance_id),
+        "status": h.status, "status_names": status_names(h.status), "seq": h.seq,
+        "t_ns": h.t_ns, "poses": h.poses, "merge_late": h.merge_late,
+        "imu_samples": h.imu_samples, "imu_non_finite": h.imu_non_finite,
+        "imu_gaps_bridged": h.imu_gaps_bridged, "wheel_updates": h.wheel_updates,
+        "zupt_updates": h.zupt_updates, "filter_resets": h.filter_resets,
+        "alignment_restarts": h.alignment_restarts, "keyframes": h.keyframes,
+        "keyframes_refused": h.keyframes_refused, "drivers": drivers,
+    })
+}
+
+/// A health report for a person (`minenav status`).
+pub fn health_text(h: &HealthPayload) -> String {
+    let mut s = format!(
+        "minenav {:016x}: {}\n  {} poses, {} IMU samples, {} wheel updates, {} alignment \
+         restarts\n",
+        h.instance_id,
+        status_names(h.status).join(" "),
+        h.poses,
+        h.imu_samples,
+        h.wheel_updates,
+        h.alignment_restarts
+    );
+    let n = (h.driver_count as usize).min(MAX_DRIVERS);
+    for d in &h.drivers[..n] {
+        let age = if d.last_data_age_ns < 0 {
+            "never".to_string()
+        } else {
+            format!("{:.1} s ago", d.last_data_age_ns as f64 * 1e-9)
+        };
+        s.push_str(&format!(
+            "  {}#{}: {} good, last {age}; bad crc {}, bad {}, rejected {}, late {}, gaps {}, \
+             foreign {}, device errors {}, reconnects {}\n",
+            kind_name(d.kind),
+            d.index,
+            d.frames_good,
+            d.bad_crc,
+            d.bad_frame,
+            d.rejected,
+            d.late,
+            d.gaps,
+            d.foreign_packets,
+            d.device_errors,
+            d.reconnects
+        ));
+    }
+    s
 }
 
 #[cfg(test)]
@@ -210,10 +330,13 @@ mod tests {
     #[test]
     fn layouts_have_no_padding_and_match_the_docs() {
         // docs/formats.md gives these sizes; a field added without updating them fails here.
-        assert_eq!(std::mem::size_of::<PosePayload>(), 440);
+        assert_eq!(std::mem::size_of::<PosePayload>(), 448);
         assert_eq!(std::mem::align_of::<PosePayload>(), 8);
-        assert_eq!(std::mem::size_of::<DriverHealth>(), 112);
-        assert_eq!(std::mem::size_of::<HealthPayload>(), 1104);
+        assert_eq!(std::mem::size_of::<DriverHealth>(), 120);
+        assert_eq!(std::mem::size_of::<HealthPayload>(), 1184);
         assert_eq!(std::mem::offset_of!(PosePayload, covariance), 152);
+        assert_eq!(std::mem::offset_of!(PosePayload, instance_id), 440);
+        assert_eq!(std::mem::offset_of!(HealthPayload, drivers), 216);
+        assert_eq!(std::mem::offset_of!(HealthPayload, instance_id), 1176);
     }
 }

@@ -20,6 +20,11 @@ pub mod status {
     pub const LIDAR_DEGENERATE: u32 = 1 << 3;
     /// A spherical target is identified and constrains the position (backend, later).
     pub const TARGET_LOCKED: u32 = 1 << 4;
+    /// The navigation state was carried over from before a restart (the state file), not
+    /// aligned afresh: the pose is usable, its covariance inflated for the time it was down.
+    pub const RESUMED: u32 = 1 << 5;
+    /// Aligning, but the vehicle moves (IMU or wheels): the alignment waits for standstill.
+    pub const NOT_STILL: u32 = 1 << 6;
     /// Sensor delivered data recently (within its staleness limit).
     pub const IMU_OK: u32 = 1 << 8;
     pub const WHEEL_OK: u32 = 1 << 9;
@@ -49,6 +54,8 @@ pub struct PublishedPose {
     /// Covariance of (δp in map, δθ in I), row-major 6×6; all zero while aligning.
     pub covariance: [f64; 36],
     pub status: u32,
+    /// This daemon start's id (`PosePayload::instance_id`).
+    pub instance_id: u64,
 }
 
 impl PublishedPose {
@@ -113,6 +120,12 @@ impl PublishedPose {
         if e.status & est::LIDAR_DEGENERATE != 0 {
             status |= status::LIDAR_DEGENERATE;
         }
+        if e.status & est::NOT_STILL != 0 {
+            status |= status::NOT_STILL;
+        }
+        if e.status & est::RESUMED != 0 {
+            status |= status::RESUMED;
+        }
         Self {
             t: e.t,
             seq,
@@ -122,6 +135,7 @@ impl PublishedPose {
             angular_rate,
             covariance,
             status,
+            instance_id: 0,
         }
     }
 }

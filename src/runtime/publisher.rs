@@ -6,13 +6,23 @@
 //! - `<prefix>/health`: publish-subscribe of [`HealthPayload`] at 1 Hz.
 //!
 //! Every service carries the attribute `version` = [`PAYLOAD_VERSION`].
+//!
+//! Ownership: the daemon cleans up what a dead daemon left (`try_cleanup_dead_nodes`), and
+//! refuses, naming the service, a pose service another process holds: one created with more
+//! than one publisher allowed, or one with a live publisher already.
+//!
+//! The iceoryx2 configuration (its `root-path`: where the service registry, node files and
+//! event sockets live) is `[daemon] iceoryx2_config` when set, else iceoryx2's own lookup;
+//! daemon and consumers must use the same (systemd/iceoryx2.toml, docs/formats.md).
 
 use super::payload::{HealthPayload, PAYLOAD_VERSION, PosePayload};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::port_factory::PortFactory;
+use std::path::Path;
 
 /// Poses a late subscriber receives at once (the newest ones).
 pub const POSE_HISTORY: usize = 16;
@@ -45,11 +55,11 @@ pub struct PosePublisher {
 
 impl PosePublisher {
     /// Creates the services. Fails, naming the service, if another process publishes already.
-    pub fn create(prefix: &str) -> Result<Self> {
+    pub fn create(prefix: &str, iceoryx2_config: Option<&Path>) -> Result<Self> {
         // iceoryx2 warns on stderr that it runs on its built-in defaults (no iceoryx2 config
         // file): that is intended here. Its errors still show; `IOX2_LOG_LEVEL` overrides.
         set_log_level_from_env_or(LogLevel::Error);
-        let node = NodeBuilder::new()
+        let node = node_builder(iceoryx2_config)?
             // The daemon handles its own signals (systemd stop → clean shutdown).
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -67,6 +77,21 @@ impl PosePublisher {
             .map_err(|e| {
                 anyhow!("cannot open or create the iceoryx2 service {pose_name:?}: {e:?}")
             })?;
+        let max = pose_svc.static_config().max_publishers();
+        if max != 1 {
+            bail!(
+                "the iceoryx2 service {pose_name:?} exists with max_publishers = {max}: another \
+                 process created it, not a minenav daemon; refusing to publish there (stop it, \
+                 or choose another [daemon] service_prefix)"
+            );
+        }
+        let live = pose_svc.dynamic_config().number_of_publishers();
+        if live > 0 {
+            bail!(
+                "the iceoryx2 service {pose_name:?} has a live publisher already: another minenav \
+                 (or a squatter) publishes there; refusing (the pose service allows exactly one)"
+            );
+        }
         let pose = pose_svc.publisher_builder().create().map_err(|e| {
             anyhow!(
                 "cannot publish on {pose_name:?} ({e:?}): another minenav publishes there already \
@@ -125,6 +150,22 @@ impl PosePublisher {
             self.send_failures += 1;
         }
     }
+}
+
+/// A node builder on the configured iceoryx2 config file (or iceoryx2's own lookup).
+pub fn node_builder(iceoryx2_config: Option<&Path>) -> Result<NodeBuilder> {
+    let b = NodeBuilder::new();
+    let Some(path) = iceoryx2_config else {
+        return Ok(b);
+    };
+    let text = path
+        .to_str()
+        .ok_or_else(|| anyhow!("`daemon.iceoryx2_config` {} is not UTF-8", path.display()))?;
+    let file = FilePath::new(text.as_bytes())
+        .map_err(|e| anyhow!("`daemon.iceoryx2_config` {text:?}: {e:?}"))?;
+    let cfg = iceoryx2::config::Config::from_file(&file)
+        .map_err(|e| anyhow!("`daemon.iceoryx2_config` {text:?}: {e:?}"))?;
+    Ok(b.config(&cfg))
 }
 
 /// The attributes a service must have: created with them, or opened only if they match.
