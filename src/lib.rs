@@ -13,6 +13,7 @@ pub mod filter;
 pub mod g2o;
 pub mod graph;
 pub mod graph_cmd;
+pub mod install;
 pub mod ins;
 pub mod lidar;
 pub mod log;

@@ -32,6 +32,10 @@ enum Command {
     Run(minenav::run::RunArgs),
     /// Check a configuration file: every error with its key and line.
     CheckConfig(minenav::run::CheckConfigArgs),
+    /// The running daemon's health (its latest report), as text or --json.
+    Status(minenav::run::StatusArgs),
+    /// Lay out the binary, the systemd unit, sysusers/tmpfiles files and configs under --prefix.
+    Install(minenav::install::InstallArgs),
 }
 
 /// Arguments of `minenav decode`.
@@ -67,7 +71,11 @@ fn decode(args: &DecodeArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    use std::io::IsTerminal;
+    // No colour codes into journald or a file; NO_COLOR (no-color.org) turns them off too.
+    let ansi = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
     tracing_subscriber::fmt()
+        .with_ansi(ansi)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
@@ -84,6 +92,8 @@ fn main() -> ExitCode {
         Command::Graph(args) => minenav::graph_cmd::run(&args),
         Command::Run(args) => minenav::run::run(&args),
         Command::CheckConfig(args) => minenav::run::check_config(&args),
+        Command::Status(args) => minenav::run::status(&args),
+        Command::Install(args) => minenav::install::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -65,3 +65,61 @@ pub fn check_config(args: &CheckConfigArgs) -> Result<()> {
     println!("{}: ok", args.file.display());
     Ok(())
 }
+
+/// Arguments of `minenav status`.
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    /// The daemon's configuration (its service prefix and iceoryx2 config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// How long to wait for a health report, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+}
+
+/// `minenav status`: the daemon's latest health report (it publishes one per second, and a
+/// late subscriber gets the newest at once). Fails if no daemon answers.
+pub fn status(args: &StatusArgs) -> Result<()> {
+    use crate::runtime::publisher::{node_builder, open_health_subscriber};
+    use std::time::{Duration, Instant};
+    let cfg = match &args.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let node = node_builder(cfg.daemon.iceoryx2_config.as_deref())?
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("cannot create an iceoryx2 node: {e:?}"))?;
+    let prefix = &cfg.daemon.service_prefix;
+    let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s.max(0.0));
+    let health = loop {
+        let got = open_health_subscriber(&node, prefix).and_then(|sub| {
+            sub.receive()
+                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))
+                .map(|s| s.map(|s| *s))
+        });
+        match got {
+            Ok(Some(h)) => break h,
+            Ok(None) | Err(_) if Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(100))
+            }
+            Ok(None) => anyhow::bail!("{prefix}/health: no report within {} s", args.timeout_s),
+            Err(e) => {
+                return Err(e.context(format!(
+                    "no minenav daemon answers on {prefix:?} (is it running, with the same \
+                     iceoryx2 config?)"
+                )));
+            }
+        }
+    };
+    let v = crate::runtime::payload::health_json(&health);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print!("{}", crate::runtime::payload::health_text(&health));
+    }
+    Ok(())
+}
