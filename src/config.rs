@@ -965,7 +965,9 @@ impl Config {
             let addr: std::net::SocketAddr = addr;
             if let Some((m, _)) = ports.iter().find(|(_, a)| {
                 a.port() == addr.port()
-                    && (a.ip() == addr.ip() || a.ip().is_unspecified() || addr.ip().is_unspecified())
+                    && (a.ip() == addr.ip()
+                        || a.ip().is_unspecified()
+                        || addr.ip().is_unspecified())
             }) {
                 check(
                     false,

@@ -30,7 +30,12 @@ fn files() -> Vec<(&'static str, String, u32, bool)> {
         1,
     );
     vec![
-        ("etc/systemd/system/minenav.service", UNIT.into(), 0o644, false),
+        (
+            "etc/systemd/system/minenav.service",
+            UNIT.into(),
+            0o644,
+            false,
+        ),
         ("etc/sysusers.d/minenav.conf", SYSUSERS.into(), 0o644, false),
         ("etc/tmpfiles.d/minenav.conf", TMPFILES.into(), 0o644, false),
         ("etc/minenav/iceoryx2.toml", ICEORYX2.into(), 0o644, true),
@@ -76,11 +81,7 @@ pub fn run(args: &InstallArgs) -> Result<()> {
     println!(
         "next: {}systemd-sysusers && systemd-tmpfiles --create && systemctl daemon-reload && \
          systemctl enable --now minenav (set the devices in /etc/minenav/config.toml first)",
-        if live {
-            ""
-        } else {
-            "on the target, "
-        }
+        if live { "" } else { "on the target, " }
     );
     Ok(())
 }

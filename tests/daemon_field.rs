@@ -215,7 +215,11 @@ fn a_restart_while_driving_resumes_from_the_saved_state() {
     };
     assert_eq!(ids.len(), 2, "two daemon instances seen: {ids:?}\n{err2}");
     let resumed: Vec<_> = got.iter().filter(|p| p.instance_id == ids[1]).collect();
-    assert!(resumed.len() > 300, "{} poses after the restart\n{err2}", resumed.len());
+    assert!(
+        resumed.len() > 300,
+        "{} poses after the restart\n{err2}",
+        resumed.len()
+    );
     assert_eq!(resumed[0].seq, 0, "seq starts again with the new instance");
     let error = |p: &PosePayload| {
         let t = p.t_ns - shift;
@@ -258,7 +262,11 @@ fn check_config(text: &str) -> (bool, String) {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c.toml");
     std::fs::write(&p, text).unwrap();
-    let out = Command::new(BIN).arg("check-config").arg(&p).output().unwrap();
+    let out = Command::new(BIN)
+        .arg("check-config")
+        .arg(&p)
+        .output()
+        .unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
@@ -328,7 +336,10 @@ fn a_replay_of_a_missing_or_foreign_file_fails() {
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{}: exit 0; {err}", log.display());
-        assert!(err.contains(&log.display().to_string()), "names the file: {err}");
+        assert!(
+            err.contains(&log.display().to_string()),
+            "names the file: {err}"
+        );
     }
 }
 
@@ -357,12 +368,14 @@ fn a_consumer_of_another_user_reads_the_pose() {
     let iox = share.join("iceoryx2.toml");
     std::fs::write(
         &iox,
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd/iceoryx2.toml"))
-            .unwrap()
-            .replace(
-                "/run/minenav/iceoryx2/",
-                &format!("{}/", share.join("iceoryx2").display()),
-            ),
+        std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd/iceoryx2.toml"),
+        )
+        .unwrap()
+        .replace(
+            "/run/minenav/iceoryx2/",
+            &format!("{}/", share.join("iceoryx2").display()),
+        ),
     )
     .unwrap();
     chown(&iox, 0o644);
@@ -387,7 +400,12 @@ fn a_consumer_of_another_user_reads_the_pose() {
         ),
     )
     .unwrap();
-    for p in [&sim, &sim.join("sensors.mcap"), &sim.join("config.toml"), &cfg] {
+    for p in [
+        &sim,
+        &sim.join("sensors.mcap"),
+        &sim.join("config.toml"),
+        &cfg,
+    ] {
         chown(p, 0o755);
     }
     let as_user = |uid: u32| {
@@ -431,6 +449,9 @@ fn a_consumer_of_another_user_reads_the_pose() {
         String::from_utf8_lossy(&d.stderr),
     );
     assert!(d.status.success(), "daemon (uid {daemon_uid}): {derr}");
-    assert!(out.status.success(), "consumer (uid {consumer_uid}): {cerr}\ndaemon: {derr}");
+    assert!(
+        out.status.success(),
+        "consumer (uid {consumer_uid}): {cerr}\ndaemon: {derr}"
+    );
     assert_eq!(cout.lines().count(), 50, "{cout}");
 }

@@ -33,7 +33,10 @@ fn a_restart_while_driving_never_navigates_from_the_configured_start() {
     let horizon = restart + 15_000_000_000;
     let mut est = Estimator::new(&cfg).unwrap();
     let (mut navigating, mut worst) = (0usize, 0.0f64);
-    for m in all.iter().filter(|m| m.time() >= restart && m.time() < horizon) {
+    for m in all
+        .iter()
+        .filter(|m| m.time() >= restart && m.time() < horizon)
+    {
         if matches!(m, Measurement::Wheel(_)) && m.time() < wheels_from {
             continue;
         }
@@ -56,7 +59,9 @@ fn a_restart_while_driving_never_navigates_from_the_configured_start() {
     let mut est = Estimator::new(&cfg).unwrap();
     let mut aligned = 0usize;
     for m in all.iter().filter(|m| m.time() < horizon) {
-        est.handle(m, &mut |e| aligned += usize::from(e.status & status::NAVIGATING != 0));
+        est.handle(m, &mut |e| {
+            aligned += usize::from(e.status & status::NAVIGATING != 0)
+        });
     }
     assert!(aligned > 1000, "a start at rest navigates: {aligned} poses");
     assert!(

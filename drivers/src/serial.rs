@@ -75,6 +75,10 @@ impl LiveSerial {
                     cfg.path, cfg.baud
                 )
             })?;
+        // Bytes the kernel kept from before this open (a pty, a USB adapter's buffer) have no
+        // arrival time worth the name: stamped now they would be off by as long as they
+        // waited. The stream starts at the open.
+        let _ = serialport::SerialPort::clear(&port, serialport::ClearBuffer::Input);
         Ok(Self {
             port,
             clock: HostClock::new()?,

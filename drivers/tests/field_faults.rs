@@ -47,7 +47,11 @@ fn ouster_payloads() -> (SensorInfo, Vec<Vec<u8>>) {
 fn reinitialised(p: &[u8], init_id: u32, frame_base: u16) -> Vec<u8> {
     let mut b = p.to_vec();
     let fid = u16::from_le_bytes([b[2], b[3]]);
-    b[2..4].copy_from_slice(&fid.wrapping_sub(1795).wrapping_add(frame_base).to_le_bytes());
+    b[2..4].copy_from_slice(
+        &fid.wrapping_sub(1795)
+            .wrapping_add(frame_base)
+            .to_le_bytes(),
+    );
     b[4..7].copy_from_slice(&init_id.to_le_bytes()[..3]);
     let n = b.len();
     let footer = u64::from_le_bytes(b[n - 8..].try_into().unwrap());
@@ -87,12 +91,18 @@ fn ouster_reinitialisation_is_adopted_and_frames_flow_again() {
         after.push(f);
     }
     assert_eq!(
-        after.iter().map(|f| (f.init_id, f.frame_id)).collect::<Vec<_>>(),
+        after
+            .iter()
+            .map(|f| (f.init_id, f.frame_id))
+            .collect::<Vec<_>>(),
         vec![(new, 0), (new, 1), (new, 2)],
         "frames after the re-initialisation"
     );
     let tally = asm.take_tally();
-    assert!(tally.resyncs >= 1, "the re-initialisation is counted: {tally:?}");
+    assert!(
+        tally.resyncs >= 1,
+        "the re-initialisation is counted: {tally:?}"
+    );
     // Another sensor's serial number is still refused.
     let mut foreign = reinitialised(&payloads[0], new, 10);
     foreign[7] ^= 0x01;
@@ -101,11 +111,19 @@ fn ouster_reinitialisation_is_adopted_and_frames_flow_again() {
     foreign[n - 8..].copy_from_slice(&crc.to_le_bytes());
     let was = asm.stats().packets_foreign;
     asm.push(&foreign, t);
-    assert_eq!(asm.stats().packets_foreign, was + 1, "a foreign serial number");
+    assert_eq!(
+        asm.stats().packets_foreign,
+        was + 1,
+        "a foreign serial number"
+    );
 }
 
 /// Sends datagrams from 127.0.0.2 (loopback answers all of 127/8) until `stop`.
-fn flood(to: std::net::SocketAddr, payload: Vec<u8>, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
+fn flood(
+    to: std::net::SocketAddr,
+    payload: Vec<u8>,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<u64> {
     std::thread::spawn(move || {
         let s = UdpSocket::bind("127.0.0.2:0").expect("bind 127.0.0.2");
         let mut n = 0u64;
@@ -245,11 +263,18 @@ fn livox_points_per_frame_are_capped() {
     asm.flush();
     let f = asm.next_frame().expect("the frame");
     let cap = asm.point_cap();
-    assert!(cap > 0 && f.points.len() <= cap, "{} points, cap {cap}", f.points.len());
+    assert!(
+        cap > 0 && f.points.len() <= cap,
+        "{} points, cap {cap}",
+        f.points.len()
+    );
     // The cap is twice a HAP's nominal 452 000 points/s over the frame.
     assert_eq!(cap, 2 * 452_000 * (PERIOD_NS as usize) / 1_000_000_000);
     let tally = asm.take_tally();
-    assert!(tally.rejected > 0, "the capped packets are counted: {tally:?}");
+    assert!(
+        tally.rejected > 0,
+        "the capped packets are counted: {tally:?}"
+    );
 }
 
 fn kvh_cfg() -> KvhConfig {
@@ -304,7 +329,10 @@ fn kvh_frames_flagged_invalid_never_reach_the_estimator() {
     );
     assert!(out.iter().all(|s| s.value.gyro_rad_s[2].abs() < 0.01));
     assert_eq!(h.rejected, 10, "{h:?}");
-    assert_eq!(h.frames_good, 100, "held samples keep the stream's rhythm: {h:?}");
+    assert_eq!(
+        h.frames_good, 100,
+        "held samples keep the stream's rhythm: {h:?}"
+    );
 }
 
 #[test]
@@ -317,7 +345,12 @@ fn kvh_readings_beyond_the_unit_range_are_gated() {
     let (out, h) = decode(&r);
     assert_eq!(h.rejected, 3, "{h:?}");
     for s in &out {
-        assert!(s.value.gyro_rad_s.iter().all(|w| w.is_finite() && w.abs() < 1.0));
+        assert!(
+            s.value
+                .gyro_rad_s
+                .iter()
+                .all(|w| w.is_finite() && w.abs() < 1.0)
+        );
         assert!(s.value.accel_m_s2[2] < 20.0);
     }
 }

@@ -359,7 +359,9 @@ fn packets_of_another_sensor_or_session_are_counted_and_dropped() {
     let held = u64::from(minenav_drivers::ouster::assembler::ADOPT_AFTER - 1);
     assert_eq!(asm.stats().packets_foreign, 0);
     assert_eq!((asm.stats().packets_reinit, asm.stats().reinits), (held, 1));
-    let f = asm.next_frame().expect("frames again after the re-initialisation");
+    let f = asm
+        .next_frame()
+        .expect("frames again after the re-initialisation");
     assert_eq!(f.packets_lost() as u64, held);
     // A forged packet (valid layout, wrong serial number in header bytes 7..12) among the
     // genuine ones is dropped alone; the frame still completes.

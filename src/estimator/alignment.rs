@@ -71,7 +71,9 @@ struct StandstillTest {
 impl StandstillTest {
     fn new(cfg: &Config) -> Self {
         Self {
-            block: (cfg.filter.zupt_window_s * cfg.imu.rate_hz).round().max(2.0) as usize,
+            block: (cfg.filter.zupt_window_s * cfg.imu.rate_hz)
+                .round()
+                .max(2.0) as usize,
             gyro_threshold: cfg.filter.zupt_gyro_threshold,
             accel_threshold: cfg.filter.zupt_accel_threshold,
             bg: Vector3::zeros(),

@@ -215,10 +215,7 @@ impl Estimator {
         Ok(Self {
             gate: WheelGate::new(cfg)?,
             frame,
-            phase: Phase::Aligning(Box::new(Alignment::new(
-                Self::static_capacity(cfg),
-                cfg,
-            ))),
+            phase: Phase::Aligning(Box::new(Alignment::new(Self::static_capacity(cfg), cfg))),
             last_imu: None,
             odometer: WheelOdometer::new(&cfg.wheel),
             detector: ZeroVelocityDetector::new(
@@ -393,8 +390,7 @@ impl Estimator {
                         angular_rate: Vector3::zeros(),
                         covariance: Matrix6::identity()
                             * self.cfg.alignment.position_sigma_m.powi(2),
-                        status: status::ALIGNING
-                            | if a.moving() { status::NOT_STILL } else { 0 },
+                        status: status::ALIGNING | if a.moving() { status::NOT_STILL } else { 0 },
                         aligned: false,
                     });
                 }

@@ -242,8 +242,12 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let writer_stop = Arc::new(AtomicBool::new(false));
     let writer = match (&state_path, &wiring.state) {
         (Some(path), Some(slot)) => {
-            let (path, cfg, slot, id) =
-                (path.clone(), cfg.clone(), Arc::clone(slot), wiring.instance_id);
+            let (path, cfg, slot, id) = (
+                path.clone(),
+                cfg.clone(),
+                Arc::clone(slot),
+                wiring.instance_id,
+            );
             let stop = Arc::clone(&writer_stop);
             Some(
                 std::thread::Builder::new()

@@ -248,7 +248,10 @@ mod tests {
         ] {
             assert!(close(a, b), "{a:?} vs {b:?}");
         }
-        assert!(!p.with_extension("json.tmp").exists(), "temporary file left");
+        assert!(
+            !p.with_extension("json.tmp").exists(),
+            "temporary file left"
+        );
     }
 
     #[test]

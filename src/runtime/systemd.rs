@@ -109,11 +109,17 @@ pub fn supervise(progress: &Progress, stop: &AtomicBool, static_duration_s: f64)
             samples_seen = samples;
             samples_at = Instant::now();
         }
-        let silent = (samples > 0 && samples_at.elapsed() > IMU_SILENCE).then(|| samples_at.elapsed());
+        let silent =
+            (samples > 0 && samples_at.elapsed() > IMU_SILENCE).then(|| samples_at.elapsed());
         if progress.status.load(Ordering::Relaxed) & super::published::status::ALIGNING == 0 {
             aligning_since = Instant::now();
         }
-        let status = status_text(progress, silent, aligning_since.elapsed(), static_duration_s);
+        let status = status_text(
+            progress,
+            silent,
+            aligning_since.elapsed(),
+            static_duration_s,
+        );
         if samples > 0 && !ready {
             ready = true;
             n.notify(&format!("READY=1\nSTATUS={status}"));

@@ -283,7 +283,10 @@ impl WheelDecoder {
             // A noisy bus sends thousands a second: one line per second at most, with the
             // number held back (all are counted in `device_errors`).
             let now = std::time::Instant::now();
-            if self.last_error_log.is_none_or(|t| now.duration_since(t).as_secs() >= 1) {
+            if self
+                .last_error_log
+                .is_none_or(|t| now.duration_since(t).as_secs() >= 1)
+            {
                 tracing::warn!(
                     class = format_args!("{class:#x}"),
                     "CAN error frame ({} more since the last message)",

@@ -65,7 +65,9 @@ enum Verdict {
     /// The configured sensor under a new init id, not yet adopted.
     Reinit,
     /// The new init id has been seen often enough: adopted from this packet on.
-    Adopted { from: Option<u32> },
+    Adopted {
+        from: Option<u32>,
+    },
 }
 
 /// The identity packets must carry (eUDP header): what the metadata says, where it says it.
