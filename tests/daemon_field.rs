@@ -1,7 +1,8 @@
 //! `minenav run` as deployed (issue 17), through real interfaces on this machine:
 //! - SIGTERM while a foreign host floods the LiDAR port: exit 0 within 1 s;
 //! - stopped and started again while the vehicle drives: the restarted daemon resumes from its
-//!   saved state (RESUMED, a new instance id) and its poses stay within 0.1 m of the truth;
+//!   saved state (RESUMED, a new instance id, seq from 0) and its poses stay within 0.1 m of
+//!   where the same drive without a restart puts them (the offline replay);
 //! - a consumer running as another Unix user, in the daemon's group, reads the pose through
 //!   the shipped iceoryx2 config (setpriv; root only, skipped otherwise);
 //! - `check-config` refuses configs that parse but cannot work, naming key and line.
@@ -236,6 +237,43 @@ fn a_restart_while_driving_resumes_from_the_saved_state() {
         .filter(|p| p.instance_id == ids[0] && p.t_ns > restart_host - 1_000_000_000)
         .map(error)
         .fold(0.0f64, f64::max);
+    // The same drive without a restart (the offline replay of the log): the estimator's own
+    // drift over the window, which the restart must not add more than 0.1 m to.
+    let offline = dir.path().join("offline");
+    assert!(
+        Command::new(BIN)
+            .arg("replay")
+            .arg(sim.join("sensors.mcap"))
+            .args(["--config"])
+            .arg(sim.join("config.toml"))
+            .arg("-o")
+            .arg(&offline)
+            .arg("--quiet")
+            .status()
+            .unwrap()
+            .success()
+    );
+    let uninterrupted = minenav::eval::read_tum(offline.join("trajectory.tum")).unwrap();
+    let drift = |p: &PosePayload| {
+        let t = p.t_ns - shift;
+        let k = uninterrupted
+            .t_ns
+            .binary_search(&t)
+            .unwrap_or_else(|k| k.min(uninterrupted.len() - 1));
+        let j = truth
+            .t_ns
+            .binary_search(&t)
+            .unwrap_or_else(|j| j.min(truth.len() - 1));
+        let (e, d) = (
+            uninterrupted.poses[k].translation.vector,
+            truth.poses[j].translation.vector,
+        );
+        ((e.x - d.x).powi(2) + (e.y - d.y).powi(2)).sqrt()
+    };
+    let added = resumed
+        .iter()
+        .map(|p| error(p) - drift(p))
+        .fold(f64::MIN, f64::max);
     let mut worst = 0.0f64;
     for p in &resumed {
         assert!(
@@ -247,13 +285,15 @@ fn a_restart_while_driving_resumes_from_the_saved_state() {
     }
     eprintln!(
         "before the restart (last 1 s): worst horizontal error {before:.3} m; after it: {} \
-         poses, all RESUMED, first {:.3} m, worst {worst:.3} m",
+         poses, all RESUMED, first {:.3} m, worst {worst:.3} m; the uninterrupted run's \
+         worst over the same window {:.3} m; added by the restart at most {added:.3} m",
         resumed.len(),
-        error(resumed[0])
+        error(resumed[0]),
+        resumed.iter().map(|p| drift(p)).fold(0.0f64, f64::max),
     );
     assert!(
-        worst <= before + 0.1,
-        "{worst:.3} m off the truth after the restart ({before:.3} m before it)\n{err2}"
+        added <= 0.1,
+        "the restart added {added:.3} m to the error ({worst:.3} m off the truth)\n{err2}"
     );
 }
 

@@ -275,21 +275,21 @@ fn check_config_prints_every_error_with_key_and_line() {
     }
     // The devices that speak only when spoken to: the DWM1001's settings, the HAP's address.
     let head = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
-                [imu]\ndevice = \"/dev/ttyUSB0\"\n";
+                [imu]\ndevice = \"/dev/ttyUSB0\"\nrate_hz = 1000.0\n";
     let (ok, err) = check(&format!(
         "{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1000\"\nrate_hz = 0.0\n"
     ));
     assert!(!ok);
     assert!(
-        err.contains("bad.toml:9: `uwb.protocol`: unknown protocol \"dwm1000\""),
+        err.contains("bad.toml:10: `uwb.protocol`: unknown protocol \"dwm1000\""),
         "{err}"
     );
-    assert!(err.contains("bad.toml:10: `uwb.rate_hz`"), "{err}");
+    assert!(err.contains("bad.toml:11: `uwb.rate_hz`"), "{err}");
     let (_, err) = check(&format!(
         "{head}[uwb]\ndevice = \"/dev/ttyUSB1\"\nprotocol = \"dwm1001\"\n"
     ));
     assert!(
-        err.contains("bad.toml:9: `uwb.protocol`: \"dwm1001\" needs [[target]]"),
+        err.contains("bad.toml:10: `uwb.protocol`: \"dwm1001\" needs [[target]]"),
         "{err}"
     );
     let (ok, err) = check(&format!(

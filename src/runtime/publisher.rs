@@ -89,7 +89,7 @@ impl PosePublisher {
         if live > 0 {
             bail!(
                 "the iceoryx2 service {pose_name:?} has a live publisher already: another minenav \
-                 (or a squatter) publishes there; refusing (the pose service allows exactly one)"
+                 (or a squatter) publishes there; refusing (the pose service allows exactly one publisher)"
             );
         }
         let pose = pose_svc.publisher_builder().create().map_err(|e| {
