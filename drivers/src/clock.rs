@@ -3,9 +3,9 @@
 //! The estimator needs every measurement on one time axis, consistent to the millisecond
 //! (docs/conventions.md: i64 ns since the Unix epoch). Two clocks are involved:
 //!
-//! * [`HostClock`]: the host's `CLOCK_MONOTONIC`, shifted once at start-up by (realtime −
-//!   monotonic) so its values read as Unix-epoch ns. It never jumps (NTP steps do not move it),
-//!   unlike the wall clock.
+//! * [`HostClock`]: the host's `CLOCK_MONOTONIC`, shifted once per process (the first
+//!   `HostClock::new`) by (realtime − monotonic) so its values read as Unix-epoch ns. It never
+//!   jumps (NTP steps do not move it), unlike the wall clock, and every driver shares it.
 //! * The sensor's own clock (an IMU sample counter × nominal period, a LiDAR's packet timestamps,
 //!   GNSS UTC). It is steady but has its own offset and rate error (tens of ppm).
 //!
@@ -39,12 +39,19 @@ fn read_ns(id: ClockId) -> Result<i64> {
     Ok(ts.tv_sec() * 1_000_000_000 + ts.tv_nsec())
 }
 
+/// The one anchor of the process: taken by the first [`HostClock::new`], shared by every
+/// later one, so all drivers (and a device reopened after an NTP step) read one time base.
+static ANCHOR_NS: std::sync::OnceLock<i64> = std::sync::OnceLock::new();
+
 impl HostClock {
     pub fn new() -> Result<Self> {
+        if let Some(&anchor_ns) = ANCHOR_NS.get() {
+            return Ok(Self { anchor_ns });
+        }
         let mono = read_ns(ClockId::CLOCK_MONOTONIC)?;
         let real = read_ns(ClockId::CLOCK_REALTIME)?;
         Ok(Self {
-            anchor_ns: real - mono,
+            anchor_ns: *ANCHOR_NS.get_or_init(|| real - mono),
         })
     }
 
@@ -310,6 +317,14 @@ mod tests {
             a > 1_577_836_800_000_000_000 && a < 4_102_444_800_000_000_000,
             "{a}"
         );
+    }
+
+    #[test]
+    fn every_host_clock_of_the_process_has_one_anchor() {
+        let a = HostClock::new().expect("clocks readable");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        let b = HostClock::new().expect("clocks readable");
+        assert_eq!(a.anchor_ns, b.anchor_ns);
     }
 
     /// A 200 Hz sensor whose crystal runs 80 ppm fast, 1 ms mean latency with 0..0.4 ms jitter,
