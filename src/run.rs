@@ -95,24 +95,29 @@ pub fn status(args: &StatusArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot create an iceoryx2 node: {e:?}"))?;
     let prefix = &cfg.daemon.service_prefix;
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s.max(0.0));
-    let health = loop {
-        let got = open_health_subscriber(&node, prefix).and_then(|sub| {
-            sub.receive()
-                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))
-                .map(|s| s.map(|s| *s))
-        });
-        match got {
-            Ok(Some(h)) => break h,
-            Ok(None) | Err(_) if Instant::now() < deadline => {
-                std::thread::sleep(Duration::from_millis(100))
-            }
-            Ok(None) => anyhow::bail!("{prefix}/health: no report within {} s", args.timeout_s),
+    // Open once and wait: the publisher hands its latest report (history 1) to a new
+    // subscriber when it next publishes, within a second.
+    let sub = loop {
+        match open_health_subscriber(&node, prefix) {
+            Ok(s) => break s,
+            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(100)),
             Err(e) => {
                 return Err(e.context(format!(
                     "no minenav daemon answers on {prefix:?} (is it running, with the same \
                      iceoryx2 config?)"
                 )));
             }
+        }
+    };
+    let health = loop {
+        let got = sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+            .map(|s| *s);
+        match got {
+            Some(h) => break h,
+            None if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+            None => anyhow::bail!("{prefix}/health: no report within {} s", args.timeout_s),
         }
     };
     let v = crate::runtime::payload::health_json(&health);
