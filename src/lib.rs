@@ -15,6 +15,7 @@ pub mod g2o;
 pub mod graph;
 pub mod graph_cmd;
 pub mod ins;
+pub mod install;
 pub mod lidar;
 pub mod log;
 pub mod map;
