@@ -416,10 +416,14 @@ def main() -> None:
         tmp.cleanup()
 
 
-def kiss_version() -> str:
-    from importlib.metadata import version
+def kiss_version() -> str | None:
+    """KISS-ICP's version; None when it is not installed (a dump alone does not need it)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    return version("kiss-icp")
+    try:
+        return version("kiss-icp")
+    except PackageNotFoundError:
+        return None
 
 
 if __name__ == "__main__":

@@ -24,6 +24,15 @@ pub enum MapCommand {
         /// One JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Also measure doubled walls: where two passes saw a surface, their offset.
+        #[arg(long)]
+        revisits: bool,
+        /// Cell edge of the revisit measure, m.
+        #[arg(long, default_value_t = 0.5)]
+        revisit_cell_m: f64,
+        /// Keyframes farther apart in time than this are different passes, s.
+        #[arg(long, default_value_t = 60.0)]
+        revisit_gap_s: f64,
     },
     /// Writes a run's map as PCD, LAS, PLY, GeoJSON, PNG or SVG.
     Export {
@@ -50,7 +59,16 @@ pub enum MapCommand {
 
 pub fn run(args: &MapArgs) -> Result<()> {
     match &args.command {
-        MapCommand::Info { run, json } => info(run, *json),
+        MapCommand::Info {
+            run,
+            json,
+            revisits,
+            revisit_cell_m,
+            revisit_gap_s,
+        } => {
+            let revisits = revisits.then_some((*revisit_cell_m, *revisit_gap_s));
+            info(run, *json, revisits)
+        }
         MapCommand::Export {
             run,
             output,
@@ -74,13 +92,28 @@ fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(RunMap, GlobalMap,
     Ok((r, map, started.elapsed().as_secs_f64()))
 }
 
-fn info(run: &std::path::Path, json: bool) -> Result<()> {
+/// `revisits`: (cell edge m, pass gap s) of the doubled-wall measure, when asked for.
+fn info(run: &std::path::Path, json: bool, revisits: Option<(f64, f64)>) -> Result<()> {
+    if let Some((cell, gap)) = revisits {
+        anyhow::ensure!(
+            cell.is_finite() && (0.05..=10.0).contains(&cell),
+            "--revisit-cell-m {cell}: must be in 0.05…10 m"
+        );
+        anyhow::ensure!(
+            gap.is_finite() && gap > 0.0,
+            "--revisit-gap-s {gap}: must be a positive number of seconds"
+        );
+    }
     let (r, map, build_s) = load(run, None)?;
     let inputs = &r.inputs;
     let s = MapSummary::new(&map, &r.trajectory, &inputs.targets);
+    let rev = revisits.map(|(cell, gap)| crate::map::revisits::revisits(&map, cell, gap));
     if json {
         let mut v = serde_json::to_value(&s)?;
         v["build_s"] = build_s.into();
+        if let Some(rev) = &rev {
+            v["revisits"] = serde_json::to_value(rev)?;
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
@@ -119,6 +152,23 @@ fn info(run: &std::path::Path, json: bool) -> Result<()> {
         println!(
             "  time        {a:.3} … {b:.3} s since the epoch ({:.1} s)",
             b - a
+        );
+    }
+    if let Some(r) = &rev {
+        let cm = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{:.1} cm", v * 100.0));
+        println!(
+            "  revisits    {} planar cells of {} m seen on two passes ≥ {} s apart ({} on one): \
+             offset median {}, p95 {}, max {}; spread about the plane median {}, p95 {} (one pass: {})",
+            r.revisited_cells,
+            r.cell_m,
+            r.min_gap_s,
+            r.single_pass_cells,
+            cm(r.offset_median_m),
+            cm(r.offset_p95_m),
+            cm(r.offset_max_m),
+            cm(r.spread_revisited_median_m),
+            cm(r.spread_revisited_p95_m),
+            cm(r.spread_single_median_m)
         );
     }
     Ok(())

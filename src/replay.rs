@@ -246,9 +246,11 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             .target_reports()
             .into_iter()
             .filter_map(|t| {
-                let (p, source) = match (t.estimated_g, t.surveyed_g) {
-                    (Some(e), _) => (e, crate::map::TargetSource::Estimated),
-                    (None, Some(q)) => (q, crate::map::TargetSource::Surveyed),
+                // A surveyed target is where the survey says (the datum the map is tied to);
+                // an unsurveyed one where the backend estimated it.
+                let (p, source) = match (t.surveyed_g, t.estimated_g) {
+                    (Some(q), _) => (q, crate::map::TargetSource::Surveyed),
+                    (None, Some(e)) => (e, crate::map::TargetSource::Estimated),
                     (None, None) => return None,
                 };
                 Some(crate::map::MapTarget {

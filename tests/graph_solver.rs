@@ -103,9 +103,9 @@ fn exactly_consistent_graph_returns_the_truth() {
 fn square_with_one_noisy_edge_shares_the_error_equally() {
     let truth = [
         pose([0.0, 0.0, 0.0], [0.0; 3]),
-        pose([1.0, 0.0, 0.0], [0.0, 0.0, 1.5707963267948966]),
-        pose([1.0, 1.0, 0.0], [0.0, 0.0, 3.141592653589793]),
-        pose([0.0, 1.0, 0.0], [0.0, 0.0, -1.5707963267948966]),
+        pose([1.0, 0.0, 0.0], [0.0, 0.0, std::f64::consts::FRAC_PI_2]),
+        pose([1.0, 1.0, 0.0], [0.0, 0.0, std::f64::consts::PI]),
+        pose([0.0, 1.0, 0.0], [0.0, 0.0, -std::f64::consts::FRAC_PI_2]),
     ];
     let mut g = PoseGraph::new();
     for t in &truth {

@@ -103,7 +103,10 @@ pub fn register(
         };
         let step = -chol.solve(&b);
         t *= se3::exp(&step);
-        let (dt, dr) = (step.fixed_rows::<3>(0).norm(), step.fixed_rows::<3>(3).norm());
+        let (dt, dr) = (
+            step.fixed_rows::<3>(0).norm(),
+            step.fixed_rows::<3>(3).norm(),
+        );
         if dt < 1e-4 && dr < 1e-5 {
             converged = true;
             break;
@@ -289,8 +292,8 @@ mod tests {
                     _ if roadway => Vector3::new(a * lx - lx / 2.0, ly / 2.0, b * lz),
                     // A 1 m pillar at (3, 2).
                     _ => Vector3::new(
-                        3.0 + 0.5 * (a * 6.28).cos(),
-                        2.0 + 0.5 * (a * 6.28).sin(),
+                        3.0 + 0.5 * (a * std::f64::consts::TAU).cos(),
+                        2.0 + 0.5 * (a * std::f64::consts::TAU).sin(),
                         b * lz,
                     ),
                 };

@@ -993,8 +993,7 @@ impl Backend {
             .enumerate()
             .filter(|(_, o)| t - o.t >= sep)
             .filter_map(|(j, o)| {
-                let d = (self.graph.pose(o.node)?.translation.vector - x.translation.vector)
-                    .norm();
+                let d = (self.graph.pose(o.node)?.translation.vector - x.translation.vector).norm();
                 (d <= r).then_some((j, d))
             })
             .min_by(|a, b| a.1.total_cmp(&b.1));

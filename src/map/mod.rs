@@ -9,6 +9,7 @@
 
 pub mod config;
 pub mod picture;
+pub mod revisits;
 pub mod summary;
 
 pub use config::{MapConfig, MapFormat};
