@@ -20,8 +20,9 @@
 //! - **GNSS factors** on the surface: the antenna (lever arm) at the fix, at most one per
 //!   `gnss_min_interval_s`, with the fix's covariance.
 //!
-//! The graph is solved after every keyframe (`PoseGraph::update`: a keyframe with only odometry
-//! is placed by composition; anything else re-solves). The covariance of the newest pose that
+//! The graph is updated incrementally after every keyframe (`PoseGraph::update`: only the
+//! variables the new factors touch, and the elimination above them, are eliminated again;
+//! relinearised where the estimate moved), and solved to convergence at the end. The covariance of the newest pose that
 //! goes with the correction is tracked as a filter over the chain (odometry growth, target and
 //! GNSS fixes as Kalman updates; loops ignored, so it is conservative).
 
@@ -221,6 +222,10 @@ pub struct BackendCounters {
     pub beacon_survey_mismatch: u64,
     /// Broadcasts of an id already heard elsewhere (a duplicate id: never used).
     pub beacon_duplicate_id: u64,
+    /// Incremental updates of the graph (one per keyframe) and how many re-ordered it whole.
+    pub updates: u64,
+    pub full_reorders: u64,
+    /// Batch solves to convergence (the end of a run).
     pub solves: u64,
     pub graph_refusals: u64,
 }
@@ -664,11 +669,9 @@ impl Backend {
         self.geometric_loop(kf);
         let update = self.graph.update(&self.solver);
         if let Update::Incremental(r) = &update {
-            // Counted as a solve when more than the new keyframe was re-eliminated (a target,
-            // fix or loop moved the graph); a rejected factor is a refusal.
-            if r.reeliminated > 1 {
-                self.counters.solves += 1;
-            }
+            self.counters.updates += 1;
+            self.counters.full_reorders += u64::from(r.full_reorder);
+            // A factor the solver could not take is out of the graph: a refusal.
             self.counters.graph_refusals += r.rejected.len() as u64;
         }
         let c = self.correction();
