@@ -96,7 +96,7 @@ pub fn status(args: &StatusArgs) -> Result<()> {
     let prefix = &cfg.daemon.service_prefix;
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s.max(0.0));
     // Open once and wait: the publisher hands its latest report (history 1) to a new
-    // subscriber when it next publishes, within a second.
+    // subscriber when it next publishes.
     let sub = loop {
         match open_health_subscriber(&node, prefix) {
             Ok(s) => break s,
@@ -109,14 +109,30 @@ pub fn status(args: &StatusArgs) -> Result<()> {
             }
         }
     };
+    // The history hands over the last report, up to a second old: wait for one made after we
+    // asked (the next, within a second), and print an older one only when none comes in time.
+    let asked_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    let mut latest = None;
     let health = loop {
-        let got = sub
+        while let Some(s) = sub
             .receive()
             .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
-            .map(|s| *s);
-        match got {
-            Some(h) => break h,
-            None if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+        {
+            latest = Some(*s);
+        }
+        match latest {
+            Some(h) if h.t_ns >= asked_ns => break h,
+            _ if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+            Some(h) => {
+                eprintln!(
+                    "status: no new report within {} s; the last one is {:.1} s old",
+                    args.timeout_s,
+                    (asked_ns - h.t_ns) as f64 * 1e-9
+                );
+                break h;
+            }
             None => anyhow::bail!("{prefix}/health: no report within {} s", args.timeout_s),
         }
     };

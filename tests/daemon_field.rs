@@ -5,6 +5,7 @@
 //!   where the same drive without a restart puts them (the offline replay);
 //! - a consumer running as another Unix user, in the daemon's group, reads the pose through
 //!   the shipped iceoryx2 config (setpriv; root only, skipped otherwise);
+//! - `minenav status --json` prints the live daemon's health (its instance id, poses so far);
 //! - `check-config` refuses configs that parse but cannot work, naming key and line.
 
 mod live_support;
@@ -193,11 +194,41 @@ fn a_restart_while_driving_resumes_from_the_saved_state() {
             got.push(*s);
         }
     };
+    // Once poses flow, `minenav status` reads the live daemon's health (it waits for the next
+    // 1 Hz report).
+    let mut status_cmd = None;
     while now_ns() < restart_host {
         drain(&mut got);
+        if status_cmd.is_none() && !got.is_empty() {
+            let cfg = cfg1.clone();
+            status_cmd = Some(std::thread::spawn(move || {
+                Command::new(BIN)
+                    .args(["status", "--json", "--config"])
+                    .arg(cfg)
+                    .output()
+                    .unwrap()
+            }));
+        }
         std::thread::sleep(Duration::from_millis(5));
     }
     let err1 = first.stop();
+    let out = status_cmd
+        .expect("no pose before the restart")
+        .join()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let health: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(health["poses"].as_u64().unwrap() > 0, "{health}");
+    let first_id = got.last().map(|p| format!("{:016x}", p.instance_id));
+    assert_eq!(
+        health["instance_id"].as_str(),
+        first_id.as_deref(),
+        "{health}"
+    );
     assert!(state.exists(), "no state saved on stop: {err1}");
     let second = Daemon::start(&cfg2);
     while !feeder.is_finished() {
