@@ -956,6 +956,7 @@ impl Config {
                 b.odometry_sigma_deg_per_sqrt_m,
             ),
             ("sighting_sigma_floor_m", b.sighting_sigma_floor_m),
+            ("target_gate_drift_fraction", b.target_gate_drift_fraction),
             ("loop_min_separation_s", b.loop_min_separation_s),
             ("geometric_loop_radius_m", b.geometric_loop_radius_m),
             ("geometric_loop_every_m", b.geometric_loop_every_m),

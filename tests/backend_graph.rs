@@ -144,7 +144,15 @@ fn drive(yaw_err: f64, faults: Faults) -> Drive {
 }
 
 fn run(d: &Drive, survey: Survey) -> (Backend, Vec<(i64, Isometry3<f64>, Isometry3<f64>)>) {
-    let mut b = Backend::new(&BackendConfig::default(), survey, 0.02, true, true, true);
+    run_with(d, survey, &BackendConfig::default())
+}
+
+fn run_with(
+    d: &Drive,
+    survey: Survey,
+    cfg: &BackendConfig,
+) -> (Backend, Vec<(i64, Isometry3<f64>, Isometry3<f64>)>) {
+    let mut b = Backend::new(cfg, survey, 0.02, true, true, true);
     for i in &d.inputs {
         b.handle(i);
     }
@@ -198,6 +206,35 @@ fn targets_remove_the_frontends_heading_offset() {
         let x = track.at(*t) * f;
         assert!((x.translation.vector - kf[k].1.translation.vector).norm() < 1e-9);
     }
+}
+
+#[test]
+fn an_overconfident_frontend_still_finds_its_targets() {
+    // Heading off by 2° while the covariance claims 0.3° (an uncalibrated LiDAR, a bad
+    // alignment): metres off at the targets, many of its σ.
+    let d = drive(2.0f64.to_radians(), Faults::default());
+    let before = frontend_rmse(&d);
+    let strict = BackendConfig {
+        target_gate_drift_fraction: 0.0,
+        ..BackendConfig::default()
+    };
+    let (b0, kf0) = run_with(&d, survey(), &strict);
+    let (b, kf) = run(&d, survey());
+    let (c0, c) = (b0.counters(), b.counters());
+    let (after0, after) = (rmse(&kf0, &d.truth), rmse(&kf, &d.truth));
+    eprintln!(
+        "frontend {before:.3} m; gate on its covariance alone {after0:.3} m ({c0:?}); with the drift allowance {after:.4} m ({c:?})"
+    );
+    assert!(before > 1.0, "the frontend is off: {before}");
+    // On the frontend's covariance alone the sightings disagree and the error stays.
+    assert!(
+        c0.spheres_disagreeing > 0 && after0 > 0.5,
+        "{after0} {c0:?}"
+    );
+    // With the allowance every target is found and the trajectory lands on them.
+    assert_eq!(c.spheres_disagreeing + c.spheres_ambiguous, 0, "{c:?}");
+    assert!(c.target_factors >= 6, "{c:?}");
+    assert!(after < 0.05, "{after} m");
 }
 
 #[test]

@@ -111,6 +111,10 @@ pub struct BackendConfig {
     /// A sphere is a tag's target when the squared Mahalanobis distance between the predicted
     /// and the tag's position is below this (χ², 3 dof; 16.27 = 99.9 %).
     pub target_gate_chi2: f64,
+    /// The identification gate allows the frontend this fraction of the distance driven since
+    /// the last position factor (target or GNSS) as drift its covariance may not show
+    /// (isotropic σ, m/m). Only the gate: the factors keep the frontend's own covariance.
+    pub target_gate_drift_fraction: f64,
     /// A tag whose broadcast is farther than this from the survey is counted (the survey is
     /// used); two broadcasts of one id farther apart are a duplicate id (not used), m.
     pub survey_mismatch_m: f64,
@@ -167,6 +171,9 @@ impl Default for BackendConfig {
             odometry_sigma_deg_min: 0.002,
             beacon_window_s: 5.0,
             target_gate_chi2: 16.27,
+            // LiDAR odometry drifts ~0.1–1 % of the distance (the KITTI odometry benchmark);
+            // the gate takes the upper end, so an uncalibrated frontend still finds its targets.
+            target_gate_drift_fraction: 0.01,
             survey_mismatch_m: 0.5,
             visit_gap_s: 3.0,
             sighting_sigma_floor_m: 0.005,
@@ -310,6 +317,8 @@ pub struct Backend {
     /// Distance the frontend has travelled, and where the last geometric attempt was, m.
     travelled_m: f64,
     last_geometric_m: f64,
+    /// `travelled_m` when the last position factor (target or GNSS) went in.
+    travelled_at_fix_m: f64,
     counters: BackendCounters,
     update_seconds: Vec<f64>,
 }
@@ -364,6 +373,7 @@ impl Backend {
             t_map_odom: Isometry3::identity(),
             corrected: false,
             travelled_m: 0.0,
+            travelled_at_fix_m: 0.0,
             last_geometric_m: f64::NEG_INFINITY,
             counters: BackendCounters::default(),
             update_seconds: Vec::new(),
@@ -731,6 +741,11 @@ impl Backend {
         let r = x.rotation.to_rotation_matrix().into_inner();
         let floor = Matrix3::identity() * self.cfg.sighting_sigma_floor_m.powi(2);
         let survey = Matrix3::identity() * self.survey_sigma_m.powi(2);
+        // Drift the frontend's covariance may not show (a calibration error, a degenerate
+        // stretch): allowed in the gate only, growing with the distance since the last fix.
+        let drift = Matrix3::identity()
+            * (self.cfg.target_gate_drift_fraction * (self.travelled_m - self.travelled_at_fix_m))
+                .powi(2);
         let sightings: Vec<(Vector3<f64>, Matrix3<f64>)> = k
             .spheres
             .iter()
@@ -742,7 +757,10 @@ impl Backend {
                 let h = position_jacobian(&r, c);
                 PredictedSphere {
                     position_g: (x * Point3::from(*c)).coords,
-                    covariance: h * self.belief * h.transpose() + r * cov * r.transpose() + survey,
+                    covariance: h * self.belief * h.transpose()
+                        + r * cov * r.transpose()
+                        + survey
+                        + drift,
                 }
             })
             .collect();
@@ -813,6 +831,7 @@ impl Backend {
                 .with_kernel(Kernel::Huber(self.cfg.position_huber));
             if self.graph.add_factor(f).is_ok() {
                 self.counters.target_factors += 1;
+                self.travelled_at_fix_m = self.travelled_m;
                 if let Some(st) = self.targets.get_mut(&id) {
                     st.factors += 1;
                 }
@@ -888,6 +907,7 @@ impl Backend {
             .with_kernel(Kernel::Huber(self.cfg.position_huber));
         if self.graph.add_factor(f).is_ok() {
             self.counters.gnss_factors += 1;
+            self.travelled_at_fix_m = self.travelled_m;
             self.last_gnss_t = Some(g.t);
             self.corrected = true;
             self.fix_belief(kf, &p_rel, &g.position_g, &noise);
