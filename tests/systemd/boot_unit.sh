@@ -1,0 +1,158 @@
+#!/usr/bin/env bash
+# Issue 17: boot systemd and run the shipped unit under it, with its full sandbox, and read
+# the pose from a consumer that runs as another user (nobody, group minenav) in another unit.
+#
+# The machine need not have systemd as PID 1: systemd (/lib/systemd/systemd) boots as PID 1 of
+# fresh namespaces (pid, mount, net, uts, ipc) on an OVERLAY of the host's root whose upper
+# layer is a tmpfs — every write of systemd (systemd-tmpfiles at boot empties /tmp!) and of the
+# test lands in that tmpfs, never on the host. Its own network namespace keeps networkd off the
+# host's interfaces. At the end PID 1 is killed (SIGKILL) and the tmpfs goes with the namespace.
+#
+#   sudo tests/systemd/boot_unit.sh [MINENAV_BIN [CONSUMER_BIN]]
+#   (defaults: $MINENAV_BIN or target/release/minenav; $MINENAV_CONSUMER_BIN or
+#    target/release/examples/pose_consumer — `cargo build --release --example pose_consumer`)
+#
+# Prints SKIP and exits 0 when not root or when unshare, overlayfs or systemd is missing.
+set -euo pipefail
+
+here="$(cd "$(dirname "$0")/../.." && pwd)"
+BIN="$(realpath "${1:-${MINENAV_BIN:-$here/target/release/minenav}}")"
+CONSUMER="$(realpath "${2:-${MINENAV_CONSUMER_BIN:-$here/target/release/examples/pose_consumer}}")"
+SYSTEMD=/lib/systemd/systemd
+
+skip() { echo "SKIP: $*"; exit 0; }
+[ "$(id -u)" = 0 ] || skip "not root"
+for t in unshare nsenter chroot setpriv; do command -v "$t" >/dev/null || skip "no $t"; done
+[ -x "$SYSTEMD" ] || skip "no $SYSTEMD"
+grep -qw overlay /proc/filesystems || modprobe overlay 2>/dev/null || true
+grep -qw overlay /proc/filesystems || skip "no overlayfs"
+[ -x "$BIN" ] || { echo "FAIL: no minenav binary at $BIN"; exit 1; }
+[ -x "$CONSUMER" ] || { echo "FAIL: no consumer at $CONSUMER (cargo build --release --example pose_consumer)"; exit 1; }
+
+started=$(date +%s)
+D="$(mktemp -d /var/tmp/minenav-systemd-test.XXXXXX)"
+mkdir -p "$D/root" "$D/rw" "$D/stage"
+ns_pid=""   # the unshare process; its child is the namespace's PID 1 (systemd)
+sd_pid=""
+cleanup() {
+    set +e
+    if [ -n "$sd_pid" ]; then kill -KILL "$sd_pid" 2>/dev/null; fi
+    if [ -n "$ns_pid" ]; then wait "$ns_pid" 2>/dev/null; fi
+    # The mounts lived in the namespace's mount namespace: nothing to unmount on the host.
+    rm -rf "$D"
+}
+trap cleanup EXIT
+fail() { echo "FAIL: $*"; exit 1; }
+
+# 1. A short log (the corridor with a 3 s static start and no branch; no LiDAR).
+sed -e 's/static_start_s = 10.0/static_start_s = 3.0/' \
+    -e 's/\[40.0, 0.0, 0.0\], \[40.0, 21.5, 0.0\]/[30.0, 0.0, 0.0]/' \
+    "$here/scenarios/short-corridor.toml" > "$D/stage/scenario.toml"
+"$BIN" sim "$D/stage/scenario.toml" --no-lidar -q -o "$D/stage/sim"
+cp "$BIN" "$D/stage/minenav"
+cp "$CONSUMER" "$D/stage/pose_consumer"
+
+# 2. Boot systemd as PID 1 of new namespaces on the overlay root (upper layer: a tmpfs).
+unshare --fork --pid --mount --net --uts --ipc --propagation private \
+    env D="$D" SYSTEMD="$SYSTEMD" bash -c '
+    set -e
+    mount -t tmpfs -o size=2g,mode=0755 minenav-sd "$D/rw"
+    mkdir "$D/rw/upper" "$D/rw/work"
+    mount -t overlay overlay -o lowerdir=/,upperdir="$D/rw/upper",workdir="$D/rw/work" "$D/root"
+    mount -t proc proc "$D/root/proc"
+    mount --rbind /sys "$D/root/sys"
+    mount --rbind /dev "$D/root/dev"
+    mount -t tmpfs -o mode=1777 tmpfs "$D/root/tmp"
+    mount -t tmpfs -o mode=0755 tmpfs "$D/root/run"
+    mkdir -p "$D/root/stage" && mount --bind "$D/stage" "$D/root/stage"
+    exec chroot "$D/root" env container=docker "$SYSTEMD" --system --unit=multi-user.target
+' > "$D/console.log" 2>&1 &
+ns_pid=$!
+for _ in $(seq 100); do
+    sd_pid="$(cat /proc/$ns_pid/task/$ns_pid/children 2>/dev/null | awk '{print $1}')"
+    [ -n "$sd_pid" ] && [ "$(cat /proc/$sd_pid/comm 2>/dev/null)" = systemd ] && break
+    sleep 0.1
+done
+[ -n "$sd_pid" ] || fail "systemd did not start: $(cat "$D/console.log")"
+in_sd() { nsenter -t "$sd_pid" -a -r -w "$@"; }
+for _ in $(seq 100); do in_sd systemctl is-system-running >/dev/null 2>&1 && break
+    s="$(in_sd systemctl is-system-running 2>/dev/null || true)"
+    case "$s" in running|degraded) break;; esac; sleep 0.3; done
+state="$(in_sd timeout 90 systemctl is-system-running --wait 2>/dev/null || true)"
+echo "booted: systemd $( in_sd systemctl --version | head -1 | awk '{print $2}') as PID 1 (host pid $sd_pid), state $state"
+case "$state" in running|degraded) ;; *) fail "system state $state: $(tail -30 "$D/console.log")";; esac
+[ "$state" = degraded ] && in_sd systemctl --failed --no-legend | sed 's/^/  failed at boot: /'
+
+# 3. Install as the README says, plus the consumer and the replay drop-ins.
+in_sd /stage/minenav install --prefix / >/dev/null
+in_sd install -m 0755 /stage/pose_consumer /usr/local/bin/minenav-pose-consumer
+in_sd sh -ec '
+    cp /usr/local/share/doc/minenav/minenav-consumer.example.service /etc/systemd/system/minenav-consumer.service
+    install -d /var/lib/minenav
+    { cat /stage/sim/config.toml; printf "\n[daemon]\niceoryx2_config = \"/etc/minenav/iceoryx2.toml\"\n"; } > /etc/minenav/config.toml
+    chmod 0640 /etc/minenav/config.toml
+    systemd-sysusers
+    systemd-tmpfiles --create
+    install -m 0600 -o minenav -g minenav /stage/sim/sensors.mcap /var/lib/minenav/replay.mcap
+    chgrp minenav /etc/minenav/config.toml
+    mkdir -p /etc/systemd/system/minenav.service.d /etc/systemd/system/minenav-consumer.service.d
+    printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav run --config /etc/minenav/config.toml --replay /var/lib/minenav/replay.mcap\n" \
+        > /etc/systemd/system/minenav.service.d/replay.conf
+    printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav-pose-consumer --iceoryx2-config /etc/minenav/iceoryx2.toml --count 20 --timeout-s 60\nRestart=no\n" \
+        > /etc/systemd/system/minenav-consumer.service.d/count.conf
+    systemctl daemon-reload
+'
+in_sd systemd-analyze verify /etc/systemd/system/minenav.service 2>&1 | sed 's/^/  verify: /' || true
+
+# 4. The daemon, then the consumer.
+t0=$(date +%s)
+in_sd systemctl start minenav || { in_sd journalctl -u minenav --no-pager | tail -40; fail "systemctl start minenav"; }
+echo "minenav: $(in_sd systemctl is-active minenav) after $(( $(date +%s) - t0 )) s (Type=notify: start returns at READY=1)"
+[ "$(in_sd systemctl is-active minenav)" = active ] || fail "minenav not active"
+in_sd systemctl show minenav -p User -p MainPID -p StatusText -p NRestarts | sed 's/^/  minenav /'
+muser="$(in_sd systemctl show minenav -p User --value)"
+mpid="$(in_sd systemctl show minenav -p MainPID --value)"
+[ "$muser" = minenav ] || fail "minenav runs as $muser"
+[ "$(in_sd stat -c %U /proc/$mpid)" = minenav ] || fail "minenav main process is not the user minenav"
+
+in_sd systemctl start minenav-consumer
+for _ in $(seq 120); do
+    s="$(in_sd systemctl show minenav-consumer -p ActiveState --value)"
+    case "$s" in active|activating|reloading) sleep 0.5;; *) break;; esac
+done
+cres="$(in_sd systemctl show minenav-consumer -p Result --value)"
+cuser="$(in_sd systemctl show minenav-consumer -p User --value)"
+poses="$(in_sd journalctl -u minenav-consumer -o cat --no-pager | grep -c '"seq"' || true)"
+uid_line="$(in_sd journalctl -u minenav-consumer -o 'export' --no-pager | grep -m1 '^_UID=' || true)"
+echo "consumer: result $cres, User=$cuser, journal $uid_line (nobody is $(in_sd id -u nobody)), $poses poses"
+in_sd journalctl -u minenav-consumer -o cat --no-pager | grep '"seq"' | tail -2 | sed 's/^/  /'
+[ "$cres" = success ] || { in_sd journalctl -u minenav-consumer --no-pager | tail -20; in_sd journalctl -u minenav --no-pager | tail -30; fail "consumer failed"; }
+[ "$cuser" = nobody ] || fail "consumer user $cuser"
+[ "$uid_line" = "_UID=$(in_sd id -u nobody)" ] || fail "consumer journal $uid_line"
+[ "$poses" -ge 20 ] || fail "consumer read $poses poses"
+
+# 5. minenav status as nobody in the group minenav (no unit: a shell user's view).
+gid="$(in_sd getent group minenav | cut -d: -f3)"
+status="$(in_sd setpriv --reuid=nobody --regid=nogroup --groups="$gid" -- \
+    /usr/local/bin/minenav status --config /etc/minenav/config.toml --json)" \
+    || fail "minenav status as nobody: $status"
+echo "status (as nobody, group minenav): $status" | cut -c1-400
+echo "$status" | grep -q '{' || fail "no health report"
+
+# 6. Bonus: a restart of the daemon; the consumer (started again) reads the new instance.
+if [ "${MINENAV_SYSTEMD_RESTART:-1}" = 1 ]; then
+    in_sd systemctl restart minenav
+    [ "$(in_sd systemctl is-active minenav)" = active ] || fail "minenav not active after restart"
+    in_sd systemctl start minenav-consumer
+    for _ in $(seq 120); do
+        s="$(in_sd systemctl show minenav-consumer -p ActiveState --value)"
+        case "$s" in active|activating|reloading) sleep 0.5;; *) break;; esac
+    done
+    ids="$(in_sd journalctl -u minenav-consumer -o cat --no-pager | grep -o '"instance_id":[0-9]*' | sort -u | wc -l)"
+    echo "after restart: consumer $(in_sd systemctl show minenav-consumer -p Result --value), $ids daemon instances seen"
+    [ "$(in_sd systemctl show minenav-consumer -p Result --value)" = success ] || fail "consumer after restart"
+    [ "$ids" -ge 2 ] || fail "consumer saw $ids instances"
+fi
+
+in_sd journalctl -u minenav --no-pager | grep -iE 'warn|error|denied' | head -10 | sed 's/^/  minenav journal: /' || true
+echo "PASS ($(( $(date +%s) - started )) s)"
