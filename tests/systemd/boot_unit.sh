@@ -123,17 +123,23 @@ done
 cres="$(in_sd systemctl show minenav-consumer -p Result --value)"
 cuser="$(in_sd systemctl show minenav-consumer -p User --value)"
 poses="$(in_sd journalctl -u minenav-consumer -o cat --no-pager | grep -c '"seq"' || true)"
-uid_line="$(in_sd journalctl -u minenav-consumer -o 'export' --no-pager | grep -m1 '^_UID=' || true)"
+uid_line="$(in_sd journalctl _SYSTEMD_UNIT=minenav-consumer.service -o export --no-pager | grep '^_UID=' | sort -u | tr '\n' ' ' | sed 's/ $//' || true)"
 echo "consumer: result $cres, User=$cuser, journal $uid_line (nobody is $(in_sd id -u nobody)), $poses poses"
-in_sd journalctl -u minenav-consumer -o cat --no-pager | grep '"seq"' | tail -2 | sed 's/^/  /'
-[ "$cres" = success ] || { in_sd journalctl -u minenav-consumer --no-pager | tail -20; in_sd journalctl -u minenav --no-pager | tail -30; fail "consumer failed"; }
+in_sd journalctl -u minenav-consumer -o cat --no-pager | grep '"seq"' | tail -2 | sed 's/^/  /' || true
+[ "$cres" = success ] || { set +e
+    in_sd journalctl -u minenav-consumer --no-pager | cut -c1-300 | grep -v '^\s*$' | head -20
+    in_sd journalctl -u minenav --no-pager | tail -30
+    in_sd ls -laR /run/minenav | head -60
+    fail "consumer failed"; }
 [ "$cuser" = nobody ] || fail "consumer user $cuser"
 [ "$uid_line" = "_UID=$(in_sd id -u nobody)" ] || fail "consumer journal $uid_line"
 [ "$poses" -ge 20 ] || fail "consumer read $poses poses"
 
-# 5. minenav status as nobody in the group minenav (no unit: a shell user's view).
-gid="$(in_sd getent group minenav | cut -d: -f3)"
-status="$(in_sd setpriv --reuid=nobody --regid=nogroup --groups="$gid" -- \
+# 5. minenav status as nobody in the group minenav. Like a consumer it needs /run/minenav/shm
+# as its /dev/shm (from a plain shell, `setpriv`, it finds no segments: HangsInCreation), so it
+# runs in a transient unit with the consumer unit's two lines.
+status="$(in_sd systemd-run --quiet --wait --pipe -p User=nobody -p SupplementaryGroups=minenav \
+    -p BindPaths=/run/minenav/shm:/dev/shm -p PrivateMounts=yes \
     /usr/local/bin/minenav status --config /etc/minenav/config.toml --json)" \
     || fail "minenav status as nobody: $status"
 echo "status (as nobody, group minenav): $status" | cut -c1-400
