@@ -36,7 +36,10 @@ fn the_unit_runs_under_systemd_and_a_consumer_unit_reads_the_pose() {
         if !cfg!(debug_assertions) {
             c.arg("--release");
         }
-        assert!(c.status().unwrap().success(), "building the example consumer");
+        assert!(
+            c.status().unwrap().success(),
+            "building the example consumer"
+        );
     }
     let out = Command::new("bash")
         .arg(root.join("tests/systemd/boot_unit.sh"))
