@@ -109,25 +109,7 @@ fn sigterm_ends_the_daemon_within_a_second_under_a_foreign_flood() {
 #[test]
 fn a_restart_while_driving_resumes_from_the_saved_state() {
     let dir = tempfile::tempdir().unwrap();
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let scenario = dir.path().join("scenario.toml");
-    std::fs::write(
-        &scenario,
-        std::fs::read_to_string(root.join("scenarios/short-corridor.toml"))
-            .unwrap()
-            .replace("static_start_s = 10.0", "static_start_s = 3.0")
-            .replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]"),
-    )
-    .unwrap();
-    let sim = dir.path().join("sim");
-    assert!(
-        Command::new(BIN)
-            .args(["sim", scenario.to_str().unwrap(), "--no-lidar", "-q", "-o"])
-            .arg(&sim)
-            .status()
-            .unwrap()
-            .success()
-    );
+    let sim = short_drive_log(dir.path());
     let rec = read_log(&sim.join("sensors.mcap"));
     let truth = minenav::eval::read_tum(sim.join("truth.tum")).unwrap();
     let t0_sim = rec.imu[0].t;

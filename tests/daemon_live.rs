@@ -41,25 +41,7 @@ fn capture_payloads() -> Vec<Vec<u8>> {
 #[test]
 fn simulated_drive_through_real_interfaces() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let scenario = dir.path().join("scenario.toml");
-    std::fs::write(
-        &scenario,
-        std::fs::read_to_string(root.join("scenarios/short-corridor.toml"))
-            .unwrap()
-            .replace("static_start_s = 10.0", "static_start_s = 3.0")
-            .replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]"),
-    )
-    .unwrap();
-    let sim = dir.path().join("sim");
-    assert!(
-        Command::new(BIN)
-            .args(["sim", scenario.to_str().unwrap(), "--no-lidar", "-q", "-o"])
-            .arg(&sim)
-            .status()
-            .unwrap()
-            .success()
-    );
+    let sim = short_drive_log(dir.path());
     let rec = read_log(&sim.join("sensors.mcap"));
     let t0_sim = rec.imu[0].t;
     // Host time of the first sample: time enough for the daemon to start.

@@ -55,17 +55,7 @@ impl BlockSystem {
         n_blocks: usize,
         pairs: impl IntoIterator<Item = (usize, usize)>,
     ) -> Result<Self, SymbolicError> {
-        let mut below = vec![Vec::<u32>::new(); n_blocks];
-        for (i, j) in pairs {
-            if i != j {
-                let (r, c) = if i > j { (i, j) } else { (j, i) };
-                below[c].push(r as u32);
-            }
-        }
-        for rows in &mut below {
-            rows.sort_unstable();
-            rows.dedup();
-        }
+        let below = lower_pattern(n_blocks, pairs);
         let n = b * n_blocks;
         let mut col_ptr = Vec::with_capacity(n + 1);
         let mut row_idx = Vec::new();
@@ -215,6 +205,12 @@ pub fn amd_order(
     n: usize,
     pairs: impl IntoIterator<Item = (usize, usize)>,
 ) -> Result<Vec<u32>, SymbolicError> {
+    Ok(block_amd_ordering(1, &lower_pattern(n, pairs))?.0)
+}
+
+/// Per node, the sorted distinct nodes after it coupled to it by `pairs` (either order; a
+/// self-pair is the diagonal, always present, and left out).
+fn lower_pattern(n: usize, pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<Vec<u32>> {
     let mut below = vec![Vec::<u32>::new(); n];
     for (i, j) in pairs {
         if i != j {
@@ -226,7 +222,7 @@ pub fn amd_order(
         rows.sort_unstable();
         rows.dedup();
     }
-    Ok(block_amd_ordering(1, &below)?.0)
+    below
 }
 
 /// AMD on the block graph, expanded to a scalar permutation that keeps each block's unknowns

@@ -10,7 +10,8 @@
 //! range noise sets, reported beside it for comparison.
 
 use super::GlobalMap;
-use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
+use crate::lidar::plane::smallest_eigenpair;
+use nalgebra::{Matrix3, Point3, Vector3};
 use rustc_hash::FxHashMap;
 use serde::Serialize;
 
@@ -105,15 +106,13 @@ pub fn revisits(map: &GlobalMap, cell_m: f64, min_gap_s: f64) -> RevisitReport {
         let outer: Matrix3<f64> = full.iter().map(|m| m.outer).sum();
         let mean = sum / n as f64;
         let cov = outer / n as f64 - mean * mean.transpose();
-        let eig = SymmetricEigen::new(cov);
-        let mut idx = [0, 1, 2];
-        idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-        let (l0, l1) = (eig.eigenvalues[idx[0]].max(0.0), eig.eigenvalues[idx[1]]);
-        if !(l1 > 0.0 && l0 <= PLANAR_RATIO * l1) {
+        let Some((l0, l1, normal)) = smallest_eigenpair(&cov) else {
+            continue;
+        };
+        if !(l1 > 0.0 && l0.max(0.0) <= PLANAR_RATIO * l1) {
             continue;
         }
-        let normal = eig.eigenvectors.column(idx[0]).into_owned();
-        let spread = l0.sqrt();
+        let spread = l0.max(0.0).sqrt();
         if full.len() == 1 {
             spread_single.push(spread);
             continue;

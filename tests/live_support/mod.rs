@@ -13,6 +13,31 @@ use std::path::{Path, PathBuf};
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_minenav");
 
+/// Simulates short-corridor cut down to a 3 s static start and 30 m (≈ 16 s), without LiDAR,
+/// into `dir/sim`; returns that directory (`sensors.mcap`, `truth.tum`, `config.toml`).
+pub fn short_drive_log(dir: &Path) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scenario = dir.join("scenario.toml");
+    std::fs::write(
+        &scenario,
+        std::fs::read_to_string(root.join("scenarios/short-corridor.toml"))
+            .unwrap()
+            .replace("static_start_s = 10.0", "static_start_s = 3.0")
+            .replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]"),
+    )
+    .unwrap();
+    let sim = dir.join("sim");
+    assert!(
+        std::process::Command::new(BIN)
+            .args(["sim", scenario.to_str().unwrap(), "--no-lidar", "-q", "-o"])
+            .arg(&sim)
+            .status()
+            .unwrap()
+            .success()
+    );
+    sim
+}
+
 /// `[imu.kvh]` of the rig: format A at 100 Hz, rates and accelerations.
 pub const KVH_TOML: &str = "[imu.kvh]\nformat = \"a\"\nrate_hz = 100.0\nrotation = \"rate\"\n";
 
