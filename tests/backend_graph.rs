@@ -381,3 +381,224 @@ fn bad_inputs_are_counted_not_used() {
     }
     assert!(b.finish().is_some());
 }
+
+// ---------------------------------------------------------------------------------------------
+// Two cross-cuts that look alike: a straight roadway along x with a cross-cut to +y at A
+// (x = 40) and, in the fault, an identical one at B (x = 80), each with its tagged target on the
+// opposite wall. Keyframes carry the points a LiDAR would see (surfaces within 12 m, in I). The
+// frontend slides back 40 m at the far end (a degenerate stretch it does not know about), so on
+// the way back its estimate at B lies at A: the radius search proposes A, and B's scan fits A's
+// submap. Only the tags tell the places apart (tag range 12 m: no tag is heard at both).
+
+const ALIKE_A: f64 = 40.0;
+const ALIKE_B: f64 = 80.0;
+const ALIKE_SLIDE: f64 = 40.0;
+const ALIKE_TAG_RANGE: f64 = 12.0;
+
+fn alike_targets() -> [(u32, Vector3<f64>); 2] {
+    [
+        (1, Vector3::new(ALIKE_A, -2.2, 1.0)),
+        (2, Vector3::new(ALIKE_B, -2.2, 1.0)),
+    ]
+}
+
+/// World points on the roadway's surfaces (0.25 m grid) within `range` of `centre`: walls at
+/// y = ±2.5, floor z = −1.5, roof z = 2.5, and a 5 m wide, 12 m long cross-cut to +y at each of
+/// `cuts` (its side walls, end wall, floor and roof; the +y wall open there).
+fn roadway_points(centre: &Vector3<f64>, cuts: &[f64], range: f64) -> Vec<Vector3<f64>> {
+    let g = 0.25;
+    let steps = |a: f64, b: f64| {
+        let n = ((b - a) / g).round() as i64;
+        (0..=n).map(move |k| a + k as f64 * g)
+    };
+    let in_cut = |x: f64| cuts.iter().any(|c| (x - c).abs() < 2.5);
+    let (x0, x1) = ((centre.x - range).floor(), (centre.x + range).ceil());
+    let mut out = Vec::new();
+    for x in steps(x0, x1) {
+        for z in steps(-1.5, 2.5) {
+            out.push(Vector3::new(x, -2.5, z));
+            if !in_cut(x) {
+                out.push(Vector3::new(x, 2.5, z));
+            }
+        }
+        for y in steps(-2.5, 2.5) {
+            out.push(Vector3::new(x, y, -1.5));
+            out.push(Vector3::new(x, y, 2.5));
+        }
+    }
+    for &c in cuts {
+        for y in steps(2.5, 14.5) {
+            for z in steps(-1.5, 2.5) {
+                out.push(Vector3::new(c - 2.5, y, z));
+                out.push(Vector3::new(c + 2.5, y, z));
+            }
+            for x in steps(c - 2.5, c + 2.5) {
+                out.push(Vector3::new(x, y, -1.5));
+                out.push(Vector3::new(x, y, 2.5));
+            }
+        }
+        for x in steps(c - 2.5, c + 2.5) {
+            for z in steps(-1.5, 2.5) {
+                out.push(Vector3::new(x, 14.5, z));
+            }
+        }
+    }
+    out.retain(|p| (p - centre).norm() <= range);
+    out
+}
+
+/// Out 0 → 120 m and back at 2 m/s, a keyframe per metre; `look_alike`: B has A's cross-cut;
+/// `slide`: the frontend's return leg is 40 m short.
+fn alike_drive(look_alike: bool, slide: bool) -> Drive {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let noise = Normal::new(0.0, 0.01).unwrap();
+    let cuts: Vec<f64> = if look_alike {
+        vec![ALIKE_A, ALIKE_B]
+    } else {
+        vec![ALIKE_A]
+    };
+    let mut path = Vec::new();
+    for k in 0..=120 {
+        path.push((k as f64, 0.0));
+    }
+    for k in (0..120).rev() {
+        path.push((k as f64, std::f64::consts::PI));
+    }
+    let own = Matrix6::from_diagonal(&Vector6::new(1e-6, 1e-6, 1e-6, 1e-9, 1e-9, 1e-9));
+    let start_cov = Matrix6::from_diagonal(&Vector6::new(
+        0.05f64.powi(2),
+        0.05f64.powi(2),
+        0.05f64.powi(2),
+        0.02f64.to_radians().powi(2),
+        0.02f64.to_radians().powi(2),
+        0.3f64.to_radians().powi(2),
+    ));
+    let mut d = Drive {
+        inputs: Vec::new(),
+        truth: Vec::new(),
+        frontend: Vec::new(),
+    };
+    for (k, &(x, yaw)) in path.iter().enumerate() {
+        let t = (60 + k as i64) * S / 2;
+        let truth = Isometry3::from_parts(
+            Translation3::new(x, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
+        let returning = k > 120;
+        let front = if slide && returning {
+            Translation3::new(-ALIKE_SLIDE, 0.0, 0.0) * truth
+        } else {
+            truth
+        };
+        for (id, p) in alike_targets() {
+            if (p - truth.translation.vector).norm() <= ALIKE_TAG_RANGE {
+                d.inputs.push(BackendInput::Beacon {
+                    t: t - S / 4,
+                    id,
+                    position_g: p,
+                });
+            }
+        }
+        let spheres = alike_targets()
+            .iter()
+            .filter(|(_, p)| (p - truth.translation.vector).norm() < 10.0)
+            .map(|(_, p)| Sighting {
+                centre: truth.inverse_transform_point(&Point3::from(*p)).coords,
+                covariance: Matrix3::identity() * 0.005f64.powi(2),
+                scans: 10,
+            })
+            .collect();
+        let points = roadway_points(&truth.translation.vector, &cuts, 12.0)
+            .into_iter()
+            .map(|p| {
+                let q = truth.inverse_transform_point(&Point3::from(p)).coords;
+                [
+                    (q.x + noise.sample(&mut rng)) as f32,
+                    (q.y + noise.sample(&mut rng)) as f32,
+                    (q.z + noise.sample(&mut rng)) as f32,
+                ]
+            })
+            .collect::<Vec<_>>();
+        // The frontend knows it lost the axis (the weak direction of a featureless stretch):
+        // 20 m 1σ along x from the slide on, so the targets on the way back can correct it.
+        let mut covariance = own + carry_frontend(&Isometry3::identity(), &front, &start_cov);
+        if slide && returning {
+            covariance[(0, 0)] += (ALIKE_SLIDE / 2.0).powi(2);
+        }
+        d.inputs.push(BackendInput::Keyframe(Keyframe {
+            t,
+            t_odom_body: front,
+            covariance,
+            intensities: vec![0.0; points.len()],
+            points,
+            spheres,
+        }));
+        d.truth.push((t, truth));
+        d.frontend.push((t, front));
+    }
+    d
+}
+
+fn alike_survey() -> Survey {
+    let mut s = Survey::default();
+    for (id, p) in alike_targets() {
+        s.insert(id, p, "test").unwrap();
+    }
+    s
+}
+
+#[test]
+fn two_cross_cuts_that_look_alike_are_not_closed_as_a_loop() {
+    let cfg = BackendConfig::default();
+    let (clean, clean_kf) = run_with(&alike_drive(false, true), alike_survey(), &cfg);
+    let (fault, fault_kf) = run_with(&alike_drive(true, true), alike_survey(), &cfg);
+    let (c, f) = (clean.counters(), fault.counters());
+    eprintln!("clean: {c:?}\nfault: {f:?}");
+    let d = alike_drive(true, true);
+    let (e_fault, e_clean) = (rmse(&fault_kf, &d.truth), rmse(&clean_kf, &d.truth));
+    eprintln!(
+        "APE: fault {e_fault:.4} m, clean {e_clean:.4} m, frontend {:.1} m",
+        frontend_rmse(&d)
+    );
+    // B's scan fitted A's submap (the registration alone would have closed the loop) and the
+    // tags named two places: refused, counted and named.
+    assert!(f.geometric_loops_wrong_place >= 1, "{f:?}");
+    assert_eq!(
+        f.loops_refused.get("wrong_place").copied(),
+        Some(f.geometric_loops_wrong_place)
+    );
+    let summary = serde_json::to_value(f).unwrap();
+    assert!(summary["loops_refused"]["wrong_place"].as_u64().unwrap() >= 1);
+    assert_eq!(c.geometric_loops_wrong_place, 0, "{c:?}");
+    // Once the targets have put the return leg back, A is closed on the way back, in both.
+    assert!(
+        c.loop_factors >= 1 && f.loop_factors == c.loop_factors,
+        "{c:?}\n{f:?}"
+    );
+    // The targets on the way back undo the slide (their tags name them).
+    assert!(e_clean < 0.05, "{e_clean}");
+    // … and the trajectory is within 1 cm of the run without the look-alike.
+    let worst = fault_kf
+        .iter()
+        .zip(&clean_kf)
+        .map(|(a, b)| (a.1.translation.vector - b.1.translation.vector).norm())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.01, "{worst}");
+}
+
+#[test]
+fn the_same_cross_cut_on_the_way_back_is_closed() {
+    // No slide: the radius search proposes the right place, the tags agree, the loop is closed —
+    // the look-alike test above refuses for the tags, not because these scans never register.
+    let (b, _) = run_with(
+        &alike_drive(true, false),
+        alike_survey(),
+        &BackendConfig::default(),
+    );
+    let c = b.counters();
+    eprintln!("{c:?}");
+    assert!(c.geometric_loops >= 1, "{c:?}");
+    assert_eq!(c.geometric_loops_wrong_place, 0, "{c:?}");
+}

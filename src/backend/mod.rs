@@ -215,6 +215,9 @@ pub struct BackendCounters {
     /// registration leaves a direction free: a roadway looks the same every metre).
     pub geometric_loops: u64,
     pub geometric_loops_ambiguous: u64,
+    /// Geometric candidates whose registration fitted but whose tags named another place: the
+    /// two keyframes heard tags and none in common (two cross-cuts that look alike).
+    pub geometric_loops_wrong_place: u64,
     pub loops_refused: BTreeMap<String, u64>,
     pub spheres_seen: u64,
     pub spheres_identified: u64,
@@ -291,6 +294,9 @@ struct KeyframeRecord {
     t_odom: Isometry3<f64>,
     covariance: Matrix6<f64>,
     points: Vec<[f32; 3]>,
+    /// Ids of the tags heard within `beacon_window_s` before the keyframe: the place's name
+    /// where the geometry alone cannot tell two places apart.
+    tags: Vec<u32>,
 }
 
 /// The backend's state.
@@ -657,6 +663,7 @@ impl Backend {
             } else {
                 Vec::new()
             },
+            tags: self.heard(k.t).iter().map(|h| h.id).collect(),
         });
         let kf = self.keyframes.len() - 1;
         if self.use_targets {
@@ -966,6 +973,10 @@ impl Backend {
                 self.counters.geometric_loops_ambiguous += 1;
                 self.refuse_loop("ambiguous");
             }
+            Ok(_) if id.is_none() && self.tags_name_other_places(old, new) => {
+                self.counters.geometric_loops_wrong_place += 1;
+                self.refuse_loop("wrong_place");
+            }
             Ok(res) => {
                 let f = Factor::between(
                     self.keyframes[old].node,
@@ -997,7 +1008,8 @@ impl Backend {
     }
 
     /// A geometric loop candidate for keyframe `kf`: the nearest earlier keyframe (current
-    /// estimates) within the radius and the time separation; accepted only when unambiguous.
+    /// estimates) within the radius and the time separation; accepted only when unambiguous and
+    /// not named another place by the tags heard.
     fn geometric_loop(&mut self, kf: usize) {
         let r = self.cfg.geometric_loop_radius_m;
         if !self.use_loops
@@ -1027,6 +1039,13 @@ impl Backend {
         if self.counters.loop_factors > before {
             self.counters.geometric_loops += 1;
         }
+    }
+
+    /// Both keyframes heard tags and none in common: they are not one place, however alike
+    /// their scans. (A tag heard at one visit only, or none heard, says nothing.)
+    fn tags_name_other_places(&self, a: usize, b: usize) -> bool {
+        let (ta, tb) = (&self.keyframes[a].tags, &self.keyframes[b].tags);
+        !ta.is_empty() && !tb.is_empty() && !ta.iter().any(|id| tb.contains(id))
     }
 
     fn refuse_loop(&mut self, why: &str) {
