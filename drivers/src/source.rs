@@ -12,7 +12,8 @@
 //! ran out, a device closed). Errors are for the interface failing (port gone), never for bad
 //! bytes: those are counted in [`Health`] and skipped.
 
-use crate::health::Health;
+use crate::clock::ClockMap;
+use crate::health::{Health, HealthSnapshot};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -127,3 +128,21 @@ impl<S: Source<Item = BeaconReading>> BeaconSource for S {}
 /// The GNSS receiver (surface only).
 pub trait GnssSource: Source<Item = GnssEpoch> {}
 impl<S: Source<Item = GnssEpoch>> GnssSource for S {}
+
+/// Packets → frames for one LiDAR protocol (pure; no I/O): Ouster's and Livox's assemblers,
+/// fed by the generic UDP and pcap frame sources (`ouster::source`).
+pub trait PacketAssembler {
+    type Frame;
+    /// Feeds one UDP payload that arrived at `host_rx_ns`.
+    fn push(&mut self, payload: &[u8], host_rx_ns: i64);
+    fn next_frame(&mut self) -> Option<Self::Frame>;
+    /// Hands on the frame in progress (end of input, or silence on a live link).
+    fn flush(&mut self);
+    fn has_partial(&self) -> bool;
+    /// Health counts since the last call.
+    fn take_tally(&mut self) -> HealthSnapshot;
+    /// Sets the frame's host-clock time from its sensor time; returns whether it was late.
+    fn stamp(&self, frame: &mut Self::Frame, clock: &mut ClockMap) -> bool;
+    /// Takes a consumed frame's buffers back (optional).
+    fn recycle(&mut self, _frame: Self::Frame) {}
+}

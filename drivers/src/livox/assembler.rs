@@ -19,7 +19,7 @@ use super::packet::{DataType, LivoxImu, LivoxPacketError, parse};
 use crate::clock::ClockMap;
 use crate::health::HealthSnapshot;
 use crate::ouster::frame::Point;
-use crate::ouster::source::PacketAssembler;
+use crate::source::PacketAssembler;
 use std::collections::VecDeque;
 
 /// HAP lines: the point index modulo 6 is the laser that fired (livox_ros_driver2).

@@ -376,7 +376,7 @@ impl FrameAssembler {
     }
 }
 
-impl super::source::PacketAssembler for FrameAssembler {
+impl crate::source::PacketAssembler for FrameAssembler {
     type Frame = LidarFrame;
 
     fn push(&mut self, payload: &[u8], host_rx_ns: i64) {

@@ -21,11 +21,12 @@ pub mod profile;
 pub mod source;
 pub mod xyz;
 
+pub use crate::source::PacketAssembler;
 pub use assembler::{AssemblyStats, FrameAssembler};
 pub use decode::decode_pcap;
 pub use encode::{Footer, PacketEncoder};
 pub use frame::{LidarFrame, Point, Returns};
 pub use metadata::SensorInfo;
 pub use profile::{LidarProfile, PacketFormat};
-pub use source::{LidarSource, PacketAssembler, PcapLidarSource, UdpLidarSource};
+pub use source::{LidarSource, PcapLidarSource, UdpLidarSource};
 pub use xyz::XyzLut;

@@ -12,29 +12,12 @@
 use super::pcap::UdpPcapReader;
 use crate::clock::{ClockConfig, ClockMap, HostClock};
 use crate::health::{Health, HealthSnapshot};
-use crate::source::{Next, Source, Stamped};
+use crate::source::{Next, PacketAssembler, Source, Stamped};
 use anyhow::{Context, Result};
 use std::io::{ErrorKind, Read};
 use std::net::{IpAddr, SocketAddr, UdpSocket};
 use std::sync::Arc;
 use std::time::Duration;
-
-/// Packets → frames for one sensor protocol (pure; no I/O).
-pub trait PacketAssembler {
-    type Frame;
-    /// Feeds one UDP payload that arrived at `host_rx_ns`.
-    fn push(&mut self, payload: &[u8], host_rx_ns: i64);
-    fn next_frame(&mut self) -> Option<Self::Frame>;
-    /// Hands on the frame in progress (end of input, or silence on a live link).
-    fn flush(&mut self);
-    fn has_partial(&self) -> bool;
-    /// Health counts since the last call.
-    fn take_tally(&mut self) -> HealthSnapshot;
-    /// Sets the frame's host-clock time from its sensor time; returns whether it was late.
-    fn stamp(&self, frame: &mut Self::Frame, clock: &mut ClockMap) -> bool;
-    /// Takes a consumed frame's buffers back (optional).
-    fn recycle(&mut self, _frame: Self::Frame) {}
-}
 
 /// A source of assembled LiDAR frames.
 pub trait LidarSource {
