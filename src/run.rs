@@ -102,9 +102,15 @@ pub fn status(args: &StatusArgs) -> Result<()> {
             Ok(s) => break s,
             Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(100)),
             Err(e) => {
+                let hint = cfg
+                    .daemon
+                    .iceoryx2_config
+                    .as_deref()
+                    .and_then(unit_shm_hint)
+                    .unwrap_or_default();
                 return Err(e.context(format!(
                     "no minenav daemon answers on {prefix:?} (is it running, with the same \
-                     iceoryx2 config?)"
+                     iceoryx2 config?){hint}"
                 )));
             }
         }
@@ -143,4 +149,55 @@ pub fn status(args: &StatusArgs) -> Result<()> {
         print!("{}", crate::runtime::payload::health_text(&health));
     }
     Ok(())
+}
+
+/// The deployed unit keeps its shared memory in `shm/` beside iceoryx2's root path
+/// (`/run/minenav/shm`, bound over the unit's `/dev/shm`): a `status` run from a plain shell
+/// sees the services but not their segments. When that directory holds segments, says how to
+/// run `status` as a consumer runs.
+fn unit_shm_hint(iceoryx2_config: &std::path::Path) -> Option<String> {
+    let text = std::fs::read_to_string(iceoryx2_config).ok()?;
+    let value: toml::Value = toml::from_str(&text).ok()?;
+    let root = value.get("global")?.get("root-path")?.as_str()?;
+    let shm = std::path::Path::new(root.trim_end_matches('/'))
+        .parent()?
+        .join("shm");
+    std::fs::read_dir(&shm).ok()?.next()?.ok()?;
+    Some(format!(
+        "; the daemon's shared memory is in {dir}, which its unit binds over /dev/shm: run \
+         status the same way, e.g. `systemd-run --pipe --wait -p User=$USER -p \
+         SupplementaryGroups=minenav -p BindPaths={dir}:/dev/shm minenav status --config …`",
+        dir = shm.display()
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unit_shm_hint;
+
+    #[test]
+    fn status_names_the_units_shared_memory_when_it_holds_segments() {
+        let d = tempfile::tempdir().unwrap();
+        let cfg = d.path().join("iceoryx2.toml");
+        let root = d.path().join("iceoryx2");
+        std::fs::write(
+            &cfg,
+            format!("[global]\nroot-path = \"{}/\"\n", root.display()),
+        )
+        .unwrap();
+        // No shm directory, then an empty one: nothing to say.
+        assert_eq!(unit_shm_hint(&cfg), None);
+        std::fs::create_dir(d.path().join("shm")).unwrap();
+        assert_eq!(unit_shm_hint(&cfg), None);
+        std::fs::write(d.path().join("shm/iox2_segment"), b"").unwrap();
+        let hint = unit_shm_hint(&cfg).unwrap();
+        assert!(
+            hint.contains(&format!("BindPaths={}/shm:/dev/shm", d.path().display())),
+            "{hint}"
+        );
+        // A config that is not iceoryx2's, or none: no hint, never an error of its own.
+        std::fs::write(&cfg, "not toml [").unwrap();
+        assert_eq!(unit_shm_hint(&cfg), None);
+        assert_eq!(unit_shm_hint(&d.path().join("missing.toml")), None);
+    }
 }

@@ -144,20 +144,36 @@ status="$(in_sd systemd-run --quiet --wait --pipe -p User=nobody -p Supplementar
     || fail "minenav status as nobody: $status"
 echo "status (as nobody, group minenav): $status" | cut -c1-400
 echo "$status" | grep -q '{' || fail "no health report"
+# From a plain shell it cannot work, and says how to run it instead.
+plain="$(in_sd setpriv --reuid nobody --regid nogroup --groups minenav \
+    /usr/local/bin/minenav status --config /etc/minenav/config.toml --timeout-s 1 2>&1 || true)"
+echo "status from a plain shell: $plain" | tail -1 | cut -c1-300
+echo "$plain" | grep -q 'BindPaths=/run/minenav/shm:/dev/shm' || fail "status from a plain shell gave no hint"
 
-# 6. Bonus: a restart of the daemon; the consumer (started again) reads the new instance.
+# 6. A restart of the daemon under a consumer that stays connected: one consumer process (one
+# invocation of its unit) reads poses of the old instance and of the new one.
 if [ "${MINENAV_SYSTEMD_RESTART:-1}" = 1 ]; then
+    in_sd sh -ec '
+        printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav-pose-consumer --iceoryx2-config /etc/minenav/iceoryx2.toml --timeout-s 120\nRestart=no\n" \
+            > /etc/systemd/system/minenav-consumer.service.d/count.conf
+        systemctl daemon-reload'
+    in_sd systemctl restart minenav
+    in_sd systemctl start minenav-consumer
+    inv="$(in_sd systemctl show minenav-consumer -p InvocationID --value)"
+    seen() { in_sd journalctl _SYSTEMD_INVOCATION_ID="$inv" -o cat --no-pager | grep -o '"instance_id":[0-9]*' | sort -u | wc -l; }
+    poses_of() { in_sd journalctl _SYSTEMD_INVOCATION_ID="$inv" -o cat --no-pager | grep -c '"seq"' || true; }
+    for _ in $(seq 100); do [ "$(poses_of)" -ge 20 ] && break; sleep 0.2; done
+    [ "$(poses_of)" -ge 20 ] || fail "the long consumer read $(poses_of) poses"
     in_sd systemctl restart minenav
     [ "$(in_sd systemctl is-active minenav)" = active ] || fail "minenav not active after restart"
-    in_sd systemctl start minenav-consumer
-    for _ in $(seq 120); do
-        s="$(in_sd systemctl show minenav-consumer -p ActiveState --value)"
-        case "$s" in active|activating|reloading) sleep 0.5;; *) break;; esac
-    done
-    ids="$(in_sd journalctl -u minenav-consumer -o cat --no-pager | grep -o '"instance_id":[0-9]*' | sort -u | wc -l)"
-    echo "after restart: consumer $(in_sd systemctl show minenav-consumer -p Result --value), $ids daemon instances seen"
-    [ "$(in_sd systemctl show minenav-consumer -p Result --value)" = success ] || fail "consumer after restart"
-    [ "$ids" -ge 2 ] || fail "consumer saw $ids instances"
+    for _ in $(seq 150); do [ "$(seen)" -ge 2 ] && break; sleep 0.2; done
+    ids="$(seen)"
+    still="$(in_sd systemctl show minenav-consumer -p ActiveState --value)"
+    same="$(in_sd systemctl show minenav-consumer -p InvocationID --value)"
+    echo "after restart: consumer $still (same invocation: $([ "$same" = "$inv" ] && echo yes || echo no)), $ids daemon instances seen, $(poses_of) poses"
+    [ "$ids" -ge 2 ] || fail "the consumer saw $ids daemon instances across the restart"
+    [ "$still" = active ] && [ "$same" = "$inv" ] || fail "the consumer did not stay connected ($still)"
+    in_sd systemctl stop minenav-consumer
 fi
 
 in_sd journalctl -u minenav --no-pager | grep -iE 'warn|error|denied' | head -10 | sed 's/^/  minenav journal: /' || true
