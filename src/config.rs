@@ -51,6 +51,9 @@ pub struct Config {
     /// The global map: resolution and the files a replay writes.
     #[serde(default, skip_serializing)]
     pub map: crate::map::MapConfig,
+    /// The live Foxglove view (`minenav run`, `minenav replay --view`).
+    #[serde(default, skip_serializing)]
+    pub view: crate::runtime::view::ViewConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -990,6 +993,12 @@ impl Config {
             "must be at most 100".into(),
         );
         out.extend(self.daemon_problems());
+        for (k, message) in self.view.problems() {
+            out.push(Problem {
+                path: vec![Key("view"), Key(k)],
+                message,
+            });
+        }
         out
     }
 

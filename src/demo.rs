@@ -80,6 +80,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         output: est_dir.clone(),
         disable: args.disable.clone(),
         quiet: false,
+        view: false,
+        record_view: None,
     })?;
     let replay_s = clock.elapsed().as_secs_f64();
     eprintln!("3/3 evaluating against the truth");

@@ -48,6 +48,13 @@ pub struct ReplayArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Serve the live view (`[view] bind`, `port`; docs/formats.md) while replaying: waits for
+    /// a Foxglove client to subscribe, then replays as fast as it can.
+    #[arg(long)]
+    pub view: bool,
+    /// Record the live view's channels into this MCAP file (Foxglove opens it offline).
+    #[arg(long, value_name = "FILE")]
+    pub record_view: Option<PathBuf>,
 }
 
 /// Messages are merged by measurement time; a producer may write them slightly out of order
@@ -78,6 +85,27 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     );
     let mut estimator = Estimator::new(&cfg)?;
     estimator.collect_scan_reports(true);
+    // The live view, lossless here (the replay waits for it), on the backend's corrections.
+    let view_cell = std::sync::Arc::new(crate::runtime::backend::MapOdomCell::default());
+    let (tap, view) = if args.view || args.record_view.is_some() {
+        let opts = crate::runtime::view::ViewOptions {
+            serve: args.view,
+            record: args.record_view.as_deref(),
+            lossless: true,
+            strict: true,
+        };
+        let (tap, view) = crate::runtime::view::start(&cfg, &opts, view_cell.clone())?;
+        if let Some(a) = view.addr {
+            eprintln!("replay: view on ws://{a}: waiting for a Foxglove client to subscribe");
+            view.wait_for_subscriber();
+        }
+        (Some(tap), Some(view))
+    } else {
+        (None, None)
+    };
+    let tap = std::cell::RefCell::new(tap);
+    let mut view_health = crate::runtime::payload::HealthPayload::default();
+    let mut next_health_t = i64::MIN;
     // The backend runs on this thread, on each keyframe as the estimator gives it: the same
     // inputs in the same order as live, deterministically.
     let inputs = std::sync::Arc::new(std::sync::Mutex::new(Vec::<BackendInput>::new()));
@@ -102,6 +130,9 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let frontend_poses = std::cell::RefCell::new(Vec::<(i64, nalgebra::Isometry3<f64>)>::new());
     let mut emit = |e: &PoseEstimate| {
         frontend_poses.borrow_mut().push((e.t, e.pose));
+        if let Some(v) = tap.borrow_mut().as_mut() {
+            v.replay_pose(e.t, &(t_map_odom.get() * e.pose), e.status);
+        }
         let mut slot = write_error.borrow_mut();
         if slot.is_none()
             && let Err(err) = frontend
@@ -129,6 +160,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
                 && let Some(c) = b.handle(i)
             {
                 t_map_odom.set(c.t_map_odom);
+                view_cell.set(c);
             }
         }
     };
@@ -149,10 +181,24 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         if let Some(early) = merge.push(msg.measurement) {
             estimator.handle(&early, &mut emit);
             to_backend(&mut backend);
+            view_after(
+                &tap,
+                &mut estimator,
+                &early,
+                &mut view_health,
+                &mut next_health_t,
+            );
         }
         while let Some(m) = merge.pop_until(merge.newest().saturating_sub(REORDER_WINDOW_NS)) {
             estimator.handle(&m, &mut emit);
             to_backend(&mut backend);
+            view_after(
+                &tap,
+                &mut estimator,
+                &m,
+                &mut view_health,
+                &mut next_health_t,
+            );
         }
         if write_error.borrow().is_some() {
             break;
@@ -161,10 +207,27 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     while let Some(m) = merge.pop_any() {
         estimator.handle(&m, &mut emit);
         to_backend(&mut backend);
+        view_after(
+            &tap,
+            &mut estimator,
+            &m,
+            &mut view_health,
+            &mut next_health_t,
+        );
     }
     bar.finish_and_clear();
     drop(emit);
     drop(to_backend);
+    // The view sends what is queued, closes the recording and stops serving.
+    drop(tap);
+    if let Some(v) = view {
+        let errors = v.shared.errors.load(std::sync::atomic::Ordering::Relaxed);
+        v.finish();
+        anyhow::ensure!(
+            errors == 0,
+            "the live view failed ({errors} errors, logged above)"
+        );
+    }
     if let Some(e) = write_error.into_inner() {
         return Err(e.context("cannot write the trajectory"));
     }
@@ -323,6 +386,33 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// After each measurement, the view's share of a replay: the sweep it may have finished, the
+/// local map when due, GNSS fixes, and a health report per second of log time.
+fn view_after(
+    tap: &std::cell::RefCell<Option<crate::runtime::view::ViewTap>>,
+    estimator: &mut Estimator,
+    m: &crate::sensors::Measurement,
+    h: &mut crate::runtime::payload::HealthPayload,
+    next_health_t: &mut i64,
+) {
+    let mut tap = tap.borrow_mut();
+    let Some(v) = tap.as_mut() else { return };
+    let t = m.time();
+    if let crate::sensors::Measurement::Gnss(g) = m {
+        v.gnss(g);
+    }
+    v.after_imu(estimator, t);
+    if t >= *next_health_t {
+        *next_health_t = t.saturating_add(1_000_000_000);
+        h.seq += 1;
+        h.t_ns = t;
+        h.set_counters(&estimator.counters());
+        h.drivers[0] = v.report();
+        h.driver_count = 1;
+        v.health(h);
+    }
 }
 
 /// `degeneracy.jsonl` (a line per sweep) and `timing.json` (median / p99 / count per stage, ms).

@@ -20,6 +20,10 @@ pub struct RunArgs {
     /// With --replay: play the log this many times faster than real time.
     #[arg(long, default_value_t = 1.0, requires = "replay")]
     pub speed: f64,
+    /// Record the live view's channels (`[view]`, docs/formats.md) into this MCAP file, which
+    /// Foxglove opens offline.
+    #[arg(long, value_name = "FILE")]
+    pub record_view: Option<PathBuf>,
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -35,7 +39,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         },
         None => Input::Live,
     };
-    let report = runtime::run(&cfg, &input, stop)?;
+    let report = runtime::run(&cfg, &input, stop, args.record_view.clone())?;
     eprintln!(
         "run: {} poses published; aligned: {}; wheel updates {}; publish failures {}; \
          keyframes {} queued, {} refused (backend queue full)",

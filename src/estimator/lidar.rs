@@ -176,6 +176,21 @@ impl ScanTiming {
     }
 }
 
+/// One processed sweep as the live view shows it (`LidarOdometry::snapshot_sweeps`): its
+/// deskewed points decimated to a budget, in I at its end, and the pose there.
+#[derive(Clone, Debug)]
+pub struct SweepSnapshot {
+    pub t: TimeNs,
+    /// T_odom_body at `t` (after the update).
+    pub t_odom_body: Isometry3<f64>,
+    pub points: Vec<[f32; 3]>,
+    pub intensities: Vec<f32>,
+    /// What `degeneracy.jsonl` says of it.
+    pub report: ScanReport,
+    /// The sweep made a keyframe.
+    pub keyframe: bool,
+}
+
 /// What the backend takes for one keyframe (the one keyframe type; the runtime's queue carries
 /// it to the backend thread).
 #[derive(Clone, Debug)]
@@ -267,6 +282,9 @@ pub struct LidarOdometry {
     pending_spheres: SightingAccumulator,
     collect: bool,
     reports: Vec<ScanReport>,
+    /// The live view's point budget per sweep, and the newest sweep's snapshot.
+    snapshot_budget: Option<usize>,
+    snapshot: Option<Box<SweepSnapshot>>,
     counters: LidarCounters,
     started: Option<TimeNs>,
 }
@@ -317,6 +335,8 @@ impl LidarOdometry {
             pending_spheres: SightingAccumulator::new(0.3),
             collect: false,
             reports: Vec::new(),
+            snapshot_budget: None,
+            snapshot: None,
             counters: LidarCounters::default(),
             started: None,
             cfg: odo,
@@ -355,6 +375,20 @@ impl LidarOdometry {
 
     pub fn take_reports(&mut self) -> Vec<ScanReport> {
         std::mem::take(&mut self.reports)
+    }
+
+    /// Keeps a snapshot of each processed sweep (at most `budget` points) for
+    /// [`LidarOdometry::take_snapshot`]; `None` stops (and costs nothing).
+    pub fn snapshot_sweeps(&mut self, budget: Option<usize>) {
+        self.snapshot_budget = budget.map(|b| b.max(1));
+        if budget.is_none() {
+            self.snapshot = None;
+        }
+    }
+
+    /// The newest sweep's snapshot, if one was made since the last call.
+    pub fn take_snapshot(&mut self) -> Option<Box<SweepSnapshot>> {
+        self.snapshot.take()
     }
 
     pub fn degenerate(&self) -> bool {
@@ -609,11 +643,9 @@ impl LidarOdometry {
         if degenerate {
             self.counters.sweeps_degenerate += 1;
         }
-        if outcome.inserts() {
-            self.keyframe(f, t_end, &points);
-        }
-        if self.collect {
-            self.reports.push(ScanReport {
+        let keyframe = outcome.inserts() && self.keyframe(f, t_end, &points);
+        if self.collect || self.snapshot_budget.is_some() {
+            let report = ScanReport {
                 t: t_end as f64 * 1e-9,
                 points_in: sweep.points_in,
                 lidars: sweep.lidars.count_ones(),
@@ -621,7 +653,29 @@ impl LidarOdometry {
                 degenerate,
                 outcome,
                 timing,
-            });
+            };
+            if let Some(budget) = self.snapshot_budget {
+                // An even stride: the view's points cover the whole sweep.
+                let stride = points.len().div_ceil(budget).max(1);
+                self.snapshot = Some(Box::new(SweepSnapshot {
+                    t: t_end,
+                    t_odom_body: Isometry3::from_parts(
+                        Translation3::from(f.x.nav.p),
+                        UnitQuaternion::from_matrix(&f.x.nav.r),
+                    ),
+                    points: points
+                        .iter()
+                        .step_by(stride)
+                        .map(|q| [q.p.x as f32, q.p.y as f32, q.p.z as f32])
+                        .collect(),
+                    intensities: points.iter().step_by(stride).map(|q| q.intensity).collect(),
+                    report: report.clone(),
+                    keyframe,
+                }));
+            }
+            if self.collect {
+                self.reports.push(report);
+            }
         }
         // Give the buffer back for the next sweep (no allocation once warm).
         points.clear();
@@ -695,7 +749,8 @@ impl LidarOdometry {
         }
     }
 
-    fn keyframe(&mut self, f: &Eskf, t: TimeNs, points: &[SweepPoint]) {
+    /// Makes a keyframe of the sweep if the vehicle moved far enough; says whether it did.
+    fn keyframe(&mut self, f: &Eskf, t: TimeNs, points: &[SweepPoint]) -> bool {
         let pose = Isometry3::from_parts(
             Translation3::from(f.x.nav.p),
             UnitQuaternion::from_matrix(&f.x.nav.r),
@@ -705,7 +760,7 @@ impl LidarOdometry {
             if d.translation.vector.norm() < self.cfg.keyframe_distance_m
                 && d.rotation.angle().to_degrees() < self.cfg.keyframe_angle_deg
             {
-                return;
+                return false;
             }
         }
         self.last_keyframe = Some(pose);
@@ -735,5 +790,6 @@ impl LidarOdometry {
             });
         }
         self.pending_spheres.clear();
+        true
     }
 }

@@ -273,6 +273,36 @@ impl Estimator {
         self.lidar.as_ref().map(|l| l.map())
     }
 
+    /// The live view: a snapshot of every processed sweep with at most `budget` points
+    /// ([`Estimator::take_sweep_snapshot`]); `None` stops.
+    pub fn snapshot_sweeps(&mut self, budget: Option<usize>) {
+        if let Some(l) = &mut self.lidar {
+            l.snapshot_sweeps(budget);
+        }
+    }
+
+    /// The newest sweep's snapshot since the last call (no allocation when there is none).
+    pub fn take_sweep_snapshot(&mut self) -> Option<Box<lidar::SweepSnapshot>> {
+        self.lidar.as_mut().and_then(|l| l.take_snapshot())
+    }
+
+    /// The local map's points in the frontend's frame (odom; the map's own frame moved by the
+    /// filter's estimate of its drift), at most `budget` of them by an even stride. `None`
+    /// before the filter runs or without LiDAR.
+    pub fn local_map_points(&self, budget: usize) -> Option<Vec<[f32; 3]>> {
+        let (map, f) = (self.lidar_map()?, self.filter()?);
+        let stride = map.point_count().div_ceil(budget.max(1)).max(1);
+        Some(
+            map.points()
+                .step_by(stride)
+                .map(|q| {
+                    let p = f.x.map.to_g(&q);
+                    [p.x as f32, p.y as f32, p.z as f32]
+                })
+                .collect(),
+        )
+    }
+
     pub fn counters(&self) -> Counters {
         let mut c = self.counters.clone();
         if let Phase::Navigating(n) = &self.phase {

@@ -155,6 +155,8 @@ pub struct EstimatorLoop {
     /// The IMU driver's `rejected` count as last seen, and when it last grew.
     imu_rejected: u64,
     imu_rejected_at: Option<Instant>,
+    /// The live view's end of its queue (`runtime::view`), when it runs.
+    view: Option<super::view::ViewTap>,
 }
 
 impl EstimatorLoop {
@@ -197,7 +199,15 @@ impl EstimatorLoop {
             state: wiring.state.clone(),
             imu_rejected: 0,
             imu_rejected_at: None,
+            view: None,
         }
+    }
+
+    /// Feeds the live view: decimated pose copies, sweeps and the map while subscribed, the
+    /// health report, GNSS fixes (never waiting for it in the daemon).
+    pub fn with_view(mut self, tap: super::view::ViewTap) -> Self {
+        self.view = Some(tap);
+        self
     }
 
     /// Runs until every source has ended or `stop` is set; returns the estimator.
@@ -272,6 +282,9 @@ impl EstimatorLoop {
         if matches!(m, Measurement::Truth(_)) {
             return;
         }
+        if let (Measurement::Gnss(g), Some(v)) = (&m, &mut self.view) {
+            v.gnss(g);
+        }
         if m.time() <= self.last_imu_t || self.merge.is_late(m.time()) {
             self.merge_late += 1;
             self.estimator.handle(&m, &mut |_| {});
@@ -312,7 +325,12 @@ impl EstimatorLoop {
         self.seq += 1;
         self.last_status = p.status;
         self.progress.status.store(p.status, Ordering::Relaxed);
-        sink.pose(&PosePayload::from_pose(&p));
+        let payload = PosePayload::from_pose(&p);
+        sink.pose(&payload);
+        if let Some(v) = &mut self.view {
+            v.pose(&payload);
+            v.after_imu(&mut self.estimator, s.t);
+        }
         self.progress.poses.fetch_add(1, Ordering::Relaxed);
         self.progress.aligned.store(e.aligned, Ordering::Relaxed);
         self.progress.last_imu_t.store(s.t, Ordering::Relaxed);
@@ -361,8 +379,17 @@ impl EstimatorLoop {
             *slot = l.report(now);
             count += 1;
         }
+        if let Some(v) = &self.view
+            && (count as usize) < MAX_DRIVERS
+        {
+            h.drivers[count as usize] = v.report();
+            count += 1;
+        }
         h.driver_count = count;
         sink.health(h);
+        if let Some(v) = &mut self.view {
+            v.health(h);
+        }
     }
 }
 

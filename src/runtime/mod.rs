@@ -18,6 +18,7 @@ pub mod queue;
 pub mod replay_feed;
 pub mod state_file;
 pub mod systemd;
+pub mod view;
 
 use crate::config::Config;
 use crate::estimator::Estimator;
@@ -76,6 +77,8 @@ pub struct Wiring {
     /// Where the estimator thread leaves the navigation state for the state writer (live
     /// runs with a state file only).
     pub state: Option<state_file::Slot>,
+    /// Record the live view's channels into this MCAP file (`--record-view`).
+    pub record_view: Option<PathBuf>,
 }
 
 /// A random non-zero id (getrandom(2); the clock and pid if the kernel has no entropy yet).
@@ -96,6 +99,7 @@ impl Wiring {
         Self {
             instance_id: new_instance_id(),
             state: None,
+            record_view: None,
             wake: Wake::new(),
             stop,
             cell: Arc::new(MapOdomCell::default()),
@@ -133,8 +137,14 @@ impl PoseSink for IceoryxSink {
 }
 
 /// Runs the daemon until the input ends (replay) or `stop` is set (a signal).
-pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunReport> {
+pub fn run(
+    cfg: &Config,
+    input: &Input,
+    stop: Arc<AtomicBool>,
+    record_view: Option<PathBuf>,
+) -> Result<RunReport> {
     let mut wiring = Wiring::new(stop);
+    wiring.record_view = record_view;
     if matches!(input, Input::Live) && state_file::path(cfg).is_some() {
         wiring.state = Some(Arc::default());
     }
@@ -228,7 +238,20 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let frame = crate::earth::EnuFrame::new(cfg.origin_geodetic());
     let prefix = cfg.daemon.service_prefix.clone();
     let iox_config = cfg.daemon.iceoryx2_config.clone();
-    let looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
+    let mut looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
+    // The live view: its own thread; the estimator only copies into its queue.
+    let view = if cfg.view.enabled || wiring.record_view.is_some() {
+        let opts = view::ViewOptions {
+            serve: cfg.view.enabled,
+            record: wiring.record_view.as_deref(),
+            ..Default::default()
+        };
+        let (tap, v) = view::start(cfg, &opts, Arc::clone(&wiring.cell))?;
+        looper = looper.with_view(tap);
+        Some(v)
+    } else {
+        None
+    };
     // The publisher's ports live on the estimator thread; it says whether it could create them
     // before any driver starts (a second daemon is refused here).
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<()>>(1);
@@ -309,6 +332,9 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let (estimator, publish_failures) = estimator_thread
         .join()
         .map_err(|_| anyhow!("the estimator thread panicked"))??;
+    if let Some(v) = view {
+        v.finish();
+    }
     let backend = match backend_thread {
         Some(t) => Some(
             t.join()
