@@ -222,7 +222,15 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     drop(tap);
     if let Some(v) = view {
         let errors = v.shared.errors.load(std::sync::atomic::Ordering::Relaxed);
+        let shared = std::sync::Arc::clone(&v.shared);
         v.finish();
+        let n = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        eprintln!(
+            "replay: view: {} events queued ({} dropped), {} messages logged",
+            n(&shared.queued),
+            n(&shared.dropped),
+            n(&shared.sent)
+        );
         anyhow::ensure!(
             errors == 0,
             "the live view failed ({errors} errors, logged above)"

@@ -101,11 +101,14 @@ pub fn start(cfg: &Config, opts: &ViewOptions, cell: Arc<MapOdomCell>) -> Result
     };
     // What the sinks want before the first event (a recording wants everything from the start).
     shared.wants.store(channels.wants(), Ordering::Relaxed);
+    tracing::debug!("view: the sinks want {:#b}", channels.wants());
     let queue = Arc::new(ArrayQueue::new(v.queue));
     let (q, s) = (Arc::clone(&queue), Arc::clone(&shared));
     let thread = std::thread::Builder::new()
         .name("view".into())
         .spawn(move || {
+            // The context binds channels to sinks: it lives as long as the thread.
+            let _ctx = ctx;
             let mut mcap = mcap;
             let mut server = server;
             loop {
