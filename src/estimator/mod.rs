@@ -288,9 +288,12 @@ impl Estimator {
 
     /// The local map's points in the frontend's frame (odom; the map's own frame moved by the
     /// filter's estimate of its drift), at most `budget` of them by an even stride. `None`
-    /// before the filter runs or without LiDAR.
+    /// before the filter runs, without LiDAR, or while the map is empty.
     pub fn local_map_points(&self, budget: usize) -> Option<Vec<[f32; 3]>> {
         let (map, f) = (self.lidar_map()?, self.filter()?);
+        if map.is_empty() {
+            return None;
+        }
         let stride = map.point_count().div_ceil(budget.max(1)).max(1);
         Some(
             map.points()
