@@ -60,6 +60,22 @@ impl PoseSink for Recorder {
 
 #[test]
 fn estimator_thread_does_not_allocate_per_imu_sample() {
+    run_loop(None);
+}
+
+/// The live view on, every channel subscribed (a recording wants them all): the estimator
+/// thread's share (decimated pose copies, the health report into the view's queue) still
+/// allocates nothing.
+#[test]
+fn estimator_thread_does_not_allocate_per_imu_sample_with_the_view_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("view.mcap");
+    run_loop(Some(&rec));
+    let size = std::fs::metadata(&rec).unwrap().len();
+    assert!(size > 10_000, "the recording holds {size} bytes");
+}
+
+fn run_loop(record_view: Option<&std::path::Path>) {
     let text = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
                 [alignment]\nstatic_duration_s = 2.0\n";
     let cfg = Config::from_toml_str(text, "test").unwrap();
@@ -77,6 +93,18 @@ fn estimator_thread_does_not_allocate_per_imu_sample() {
         vec![wheel],
         &wiring,
     );
+    let (looper, view) = match record_view {
+        Some(path) => {
+            let opts = minenav::runtime::view::ViewOptions {
+                record: Some(path),
+                ..Default::default()
+            };
+            let (tap, view) =
+                minenav::runtime::view::start(&cfg, &opts, Arc::clone(&wiring.cell)).unwrap();
+            (looper.with_view(tap), Some(view))
+        }
+        None => (looper, None),
+    };
     let wake = Arc::clone(&wiring.wake);
     let estimator_thread = std::thread::spawn(move || {
         let mut sink = Recorder {
@@ -106,6 +134,13 @@ fn estimator_thread_does_not_allocate_per_imu_sample() {
     }
     drop((imu_tx, wheel_tx));
     let sink = estimator_thread.join().unwrap();
+    if let Some(v) = view {
+        assert_eq!(
+            v.shared.dropped.load(std::sync::atomic::Ordering::Relaxed),
+            0
+        );
+        v.finish();
+    }
     assert_eq!(sink.at_pose.len(), 3000);
     assert!(sink.health >= 3, "health reports: {}", sink.health);
     let first_nav = sink.at_pose.iter().position(|p| p.0).expect("aligned");
