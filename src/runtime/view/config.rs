@@ -83,3 +83,37 @@ impl ViewConfig {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::ViewConfig;
+    use crate::config::Config;
+
+    const BASE: &str = "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n";
+
+    #[test]
+    fn the_shipped_config_documents_the_defaults() {
+        let shipped = Config::from_toml_str(include_str!("../../../config.toml"), "config.toml");
+        assert_eq!(shipped.unwrap().view, ViewConfig::default());
+    }
+
+    #[test]
+    fn a_bad_view_key_or_value_names_it() {
+        let err = Config::from_toml_str(&format!("{BASE}[view]\nbnd = \"0.0.0.0\"\n"), "t")
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("bnd"), "{err:#}");
+        let err = Config::from_toml_str(
+            &format!("{BASE}[view]\nbind = \"localhost\"\npose_rate_hz = 0.0\nqueue = 1\n"),
+            "t",
+        )
+        .unwrap_err();
+        let text = format!("{err:#}");
+        for key in ["bind", "pose_rate_hz", "queue"] {
+            assert!(text.contains(&format!("view.{key}")), "{key}: {text}");
+        }
+        let err = Config::from_toml_str(&format!("{BASE}[view]\nport = 70000\n"), "t");
+        assert!(format!("{:#}", err.unwrap_err()).contains("port"));
+        let ok = Config::from_toml_str(&format!("{BASE}[view]\nenabled = true\nport = 0\n"), "t");
+        assert!(ok.unwrap().view.enabled);
+    }
+}
