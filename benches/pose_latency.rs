@@ -6,6 +6,9 @@
 //! measured is `$MINENAV_BIN` if set (e.g. the static release binary), else the bench's own.
 //! `MINENAV_CHURN=1`: meanwhile a second subscriber (its own node, its own thread) connects
 //! and leaves every second, as consumers that restart do.
+//! `MINENAV_VIEW_CLIENTS=N`: the daemon serves the live view (`[view] enabled`) and N Foxglove
+//! clients (`benches/view_load.py client`: the published protocol in Python) subscribe to every
+//! channel and read while the latency is measured (N = 0: the view on, nobody connected).
 
 #[path = "../tests/live_support/mod.rs"]
 mod live_support;
@@ -25,13 +28,25 @@ fn main() {
     let mut imu = SerialDevice::new(dir.path().join("imu"));
     let prefix = format!("minenav-latency-{}", std::process::id());
     let kvh = KVH_TOML.replace("rate_hz = 100.0", &format!("rate_hz = {RATE_HZ}"));
+    let view_clients: Option<usize> = std::env::var("MINENAV_VIEW_CLIENTS")
+        .ok()
+        .map(|v| v.parse().expect("MINENAV_VIEW_CLIENTS: a number"));
+    let view_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let view_toml = match view_clients {
+        Some(_) => format!("[view]\nenabled = true\nport = {view_port}\n"),
+        None => String::new(),
+    };
     let cfg = dir.path().join("latency.toml");
     std::fs::write(
         &cfg,
         format!(
             "[origin]\nlatitude_deg = 39.0\nlongitude_deg = 110.0\nheight_m = 1200.0\n\
              [imu]\nrate_hz = {RATE_HZ}\ndevice = \"{}\"\n{kvh}\n\
-             [alignment]\nstatic_duration_s = 2.0\n[daemon]\nservice_prefix = \"{prefix}\"\n",
+             [alignment]\nstatic_duration_s = 2.0\n[daemon]\nservice_prefix = \"{prefix}\"\n{view_toml}",
             imu.link.display()
         ),
     )
@@ -83,6 +98,34 @@ fn main() {
         last_seq = Some(s.seq);
     }
     let first_seq = last_seq.unwrap() + 1;
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut clients: Vec<std::process::Child> = (0..view_clients.unwrap_or(0))
+        .map(|_| {
+            Command::new("python3")
+                .arg(format!("{root}/benches/view_load.py"))
+                .args(["client", "--url", &format!("ws://127.0.0.1:{view_port}")])
+                .args(["--seconds", &format!("{}", N as f64 / RATE_HZ + 10.0)])
+                .stdout(Stdio::piped())
+                .spawn()
+                .expect("python3 benches/view_load.py client")
+        })
+        .collect();
+    if !clients.is_empty() {
+        // Connected and subscribed before the measured frames (the poses flow meanwhile).
+        for _ in 0..400 {
+            imu.write(&kvh_bytes(&mut enc, &sample));
+            std::thread::sleep(Duration::from_secs_f64(1.0 / RATE_HZ));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        while let Some(s) = subscriber.receive().unwrap() {
+            last_seq = Some(s.seq);
+        }
+    }
+    let first_seq = if clients.is_empty() {
+        first_seq
+    } else {
+        last_seq.unwrap() + 1
+    };
     let churn_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let churn = std::env::var_os("MINENAV_CHURN").map(|_| {
         let (stop, prefix) = (Arc::clone(&churn_stop), prefix.clone());
@@ -139,6 +182,18 @@ fn main() {
     let churned = churn.map(|t| t.join().unwrap());
     let _ = Command::new("kill").arg(daemon.id().to_string()).status();
     let _ = daemon.wait();
+    // Each client prints what it received (per channel).
+    let received: Vec<String> = clients
+        .iter_mut()
+        .map(|c| {
+            let _ = c.wait();
+            let mut s = String::new();
+            if let Some(out) = c.stdout.as_mut() {
+                let _ = std::io::Read::read_to_string(out, &mut s);
+            }
+            s.trim().to_string()
+        })
+        .collect();
     let written = written.lock().unwrap();
     let mut lat: Vec<f64> = seen
         .iter()
@@ -149,10 +204,13 @@ fn main() {
     lat.sort_by(f64::total_cmp);
     let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
     println!(
-        "pose latency, last byte written → pose received (N = {N} at {RATE_HZ} Hz{}): \
+        "pose latency, last byte written → pose received (N = {N} at {RATE_HZ} Hz{}{}): \
          p50 {:.0} µs, p90 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
         churned.map_or(String::new(), |c| format!(
             ", a second subscriber connected and left {c} times"
+        )),
+        view_clients.map_or(String::new(), |n| format!(
+            ", the view on with {n} clients; they received {received:?}"
         )),
         q(0.5),
         q(0.9),

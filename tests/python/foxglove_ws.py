@@ -69,7 +69,10 @@ class Client:
     """Connects, reads serverInfo and the advertisements, subscribes to every channel."""
 
     def __init__(self, url, open_timeout=10.0):
-        self.ws = ws_client.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=open_timeout, max_size=None)
+        # No keepalive pings of our own: a deliberately slow reader would time itself out.
+        self.ws = ws_client.connect(
+            url, subprotocols=[SUBPROTOCOL], open_timeout=open_timeout, max_size=None, ping_interval=None
+        )
         assert self.ws.subprotocol == SUBPROTOCOL
         self.channels = {}
         self.decoders = {}
