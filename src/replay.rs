@@ -106,6 +106,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let tap = std::cell::RefCell::new(tap);
     let mut view_health = crate::runtime::payload::HealthPayload::default();
     let mut next_health_t = i64::MIN;
+    let last_status = std::cell::Cell::new(0u32);
     // The backend runs on this thread, on each keyframe as the estimator gives it: the same
     // inputs in the same order as live, deterministically.
     let inputs = std::sync::Arc::new(std::sync::Mutex::new(Vec::<BackendInput>::new()));
@@ -133,6 +134,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         if let Some(v) = tap.borrow_mut().as_mut() {
             v.replay_pose(e.t, &(t_map_odom.get() * e.pose), e.status);
         }
+        last_status.set(e.status);
         let mut slot = write_error.borrow_mut();
         if slot.is_none()
             && let Err(err) = frontend
@@ -187,6 +189,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
                 &early,
                 &mut view_health,
                 &mut next_health_t,
+                last_status.get(),
             );
         }
         while let Some(m) = merge.pop_until(merge.newest().saturating_sub(REORDER_WINDOW_NS)) {
@@ -198,6 +201,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
                 &m,
                 &mut view_health,
                 &mut next_health_t,
+                last_status.get(),
             );
         }
         if write_error.borrow().is_some() {
@@ -213,6 +217,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             &m,
             &mut view_health,
             &mut next_health_t,
+            last_status.get(),
         );
     }
     bar.finish_and_clear();
@@ -404,6 +409,7 @@ fn view_after(
     m: &crate::sensors::Measurement,
     h: &mut crate::runtime::payload::HealthPayload,
     next_health_t: &mut i64,
+    status: u32,
 ) {
     let mut tap = tap.borrow_mut();
     let Some(v) = tap.as_mut() else { return };
@@ -416,6 +422,7 @@ fn view_after(
         *next_health_t = t.saturating_add(1_000_000_000);
         h.seq += 1;
         h.t_ns = t;
+        h.status = status;
         h.set_counters(&estimator.counters());
         h.drivers[0] = v.report();
         h.driver_count = 1;

@@ -99,8 +99,8 @@ mod tests {
 
     #[test]
     fn a_bad_view_key_or_value_names_it() {
-        let err = Config::from_toml_str(&format!("{BASE}[view]\nbnd = \"0.0.0.0\"\n"), "t")
-            .unwrap_err();
+        let err =
+            Config::from_toml_str(&format!("{BASE}[view]\nbnd = \"0.0.0.0\"\n"), "t").unwrap_err();
         assert!(format!("{err:#}").contains("bnd"), "{err:#}");
         let err = Config::from_toml_str(
             &format!("{BASE}[view]\nbind = \"localhost\"\npose_rate_hz = 0.0\nqueue = 1\n"),

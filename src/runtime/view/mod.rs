@@ -118,14 +118,17 @@ pub fn start(cfg: &Config, opts: &ViewOptions, cell: Arc<MapOdomCell>) -> Result
                 let mut busy = false;
                 while let Some(e) = q.pop() {
                     busy = true;
-                    let view = serde_json::json!({
-                        "queued": s.queued.load(Ordering::Relaxed),
-                        "dropped": s.dropped.load(Ordering::Relaxed),
-                        "sent": s.sent.load(Ordering::Relaxed),
-                        "errors": s.errors.load(Ordering::Relaxed),
-                        "clients": clients,
+                    // The view's own counters go out with the health report.
+                    let view = matches!(e, tap::Event::Health(_)).then(|| {
+                        serde_json::json!({
+                            "queued": s.queued.load(Ordering::Relaxed),
+                            "dropped": s.dropped.load(Ordering::Relaxed),
+                            "sent": s.sent.load(Ordering::Relaxed),
+                            "errors": s.errors.load(Ordering::Relaxed),
+                            "clients": clients,
+                        })
                     });
-                    let n = channels.handle(e, &cell.get(), view);
+                    let n = channels.handle(e, &cell.get(), view.unwrap_or_default());
                     s.sent.fetch_add(n, Ordering::Relaxed);
                 }
                 if !busy && s.closed.load(Ordering::Acquire) && q.is_empty() {
