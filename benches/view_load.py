@@ -1,6 +1,6 @@
 """What the live view costs the estimator, and what a slow client loses (issue 22).
 
-    python3 benches/view_load.py sweeps [--bin target/release/minenav] [--clients 0,1,3]
+    python3 benches/view_load.py sweeps [--bin target/release/minenav] [--clients -1,0,1,3]
         `minenav run --replay` (real time) of a short-corridor LiDAR log with `[view]` on and N
         clients subscribed to every channel (reading, not decoding); the estimator thread's CPU
         time (from /proc, its thread is named "estimator") per LiDAR sweep, and the view's counters.
@@ -101,17 +101,17 @@ def daemon_run(bin_, sim, clients, slow=False, speed=1.0):
     prefix = f"minenav-viewload-{os.getpid()}"
     cfg = sim / "view-load.toml"
     cfg.write_text((sim / "config.toml").read_text()
-                   + f'\n[daemon]\nservice_prefix = "{prefix}"\n[view]\nenabled = true\nport = 0\n')
+                   + f'\n[daemon]\nservice_prefix = "{prefix}"\n[view]\nenabled = {"true" if clients >= 0 else "false"}\nport = 0\n')
     p = subprocess.Popen([bin_, "run", "--config", str(cfg), "--replay", str(sim / "sensors.mcap"),
                           "--speed", str(speed)], stderr=subprocess.PIPE, text=True)
     lines, url = [], None
-    for line in p.stderr:
+    for line in p.stderr if clients >= 0 else []:
         lines.append(line)
         m = re.search(r"ws://([0-9.]+:[0-9]+)", line)
         if m:
             url = "ws://" + m.group(1)
             break
-    assert url, "".join(lines)
+    assert url or clients < 0, "".join(lines)
     threading.Thread(target=lambda: lines.extend(p.stderr), daemon=True).start()
     results, threads = [], []
     for k in range(clients):
@@ -134,7 +134,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("mode", choices=["sweeps", "slow", "client"])
     ap.add_argument("--bin", default=os.environ.get("MINENAV_BIN", "target/release/minenav"))
-    ap.add_argument("--clients", default="0,1,3")
+    ap.add_argument("--clients", default="-1,0,1,3", help="-1: the view off")
     ap.add_argument("--url")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--read-every-s", type=float, default=0.0)
