@@ -80,8 +80,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         output: est_dir.clone(),
         disable: args.disable.clone(),
         quiet: false,
-        view: false,
-        record_view: None,
+        view: Default::default(),
     })?;
     let replay_s = clock.elapsed().as_secs_f64();
     eprintln!("3/3 evaluating against the truth");

@@ -48,6 +48,13 @@ pub struct ReplayArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub view: ReplayViewArgs,
+}
+
+/// The live view of a replay (`runtime::view`).
+#[derive(clap::Args, Debug, Default, Clone)]
+pub struct ReplayViewArgs {
     /// Serve the live view (`[view] bind`, `port`; docs/formats.md) while replaying: waits for
     /// a Foxglove client to subscribe, then replays as fast as it can.
     #[arg(long)]
@@ -87,10 +94,10 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     estimator.collect_scan_reports(true);
     // The live view, lossless here (the replay waits for it), on the backend's corrections.
     let view_cell = std::sync::Arc::new(crate::runtime::backend::MapOdomCell::default());
-    let (tap, view) = if args.view || args.record_view.is_some() {
+    let (tap, view) = if args.view.view || args.view.record_view.is_some() {
         let opts = crate::runtime::view::ViewOptions {
-            serve: args.view,
-            record: args.record_view.as_deref(),
+            serve: args.view.view,
+            record: args.view.record_view.as_deref(),
             lossless: true,
             strict: true,
         };

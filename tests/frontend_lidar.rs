@@ -67,6 +67,7 @@ fn lidar_frontend_on_the_short_corridor() {
         output: dir.path().join("threads"),
         disable: vec![],
         quiet: true,
+        view: Default::default(),
     })
     .unwrap();
     let read = |d: &str| std::fs::read(dir.path().join(d).join("frontend.tum")).unwrap();
