@@ -552,8 +552,12 @@ impl Config {
         let config: Config = toml::from_str(text).map_err(|e| {
             let line = e.span().map(|s| line_of_offset(text, s.start));
             let msg = e.message().to_string();
+            // The line itself names the key (serde's message names only the type).
             match line {
-                Some(l) => anyhow::anyhow!("{source}:{l}: {msg}"),
+                Some(l) => {
+                    let at = text.lines().nth(l - 1).unwrap_or("").trim();
+                    anyhow::anyhow!("{source}:{l}: {msg} (`{at}`)")
+                }
                 None => anyhow::anyhow!("{source}: {msg}"),
             }
         })?;

@@ -112,7 +112,8 @@ mod tests {
             assert!(text.contains(&format!("view.{key}")), "{key}: {text}");
         }
         let err = Config::from_toml_str(&format!("{BASE}[view]\nport = 70000\n"), "t");
-        assert!(format!("{:#}", err.unwrap_err()).contains("port"));
+        let text = format!("{:#}", err.unwrap_err());
+        assert!(text.contains("port"), "{text}");
         let ok = Config::from_toml_str(&format!("{BASE}[view]\nenabled = true\nport = 0\n"), "t");
         assert!(ok.unwrap().view.enabled);
     }
