@@ -51,6 +51,9 @@ pub struct Config {
     /// The global map: resolution and the files a replay writes.
     #[serde(default, skip_serializing)]
     pub map: crate::map::MapConfig,
+    /// `minenav run`'s recording of its sensor inputs.
+    #[serde(default, skip_serializing)]
+    pub record: crate::runtime::recorder::RecordConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -990,6 +993,12 @@ impl Config {
             "must be at most 100".into(),
         );
         out.extend(self.daemon_problems());
+        for (k, message) in self.record.problems() {
+            out.push(Problem {
+                path: vec![Seg::Key("record"), Seg::Key(k)],
+                message,
+            });
+        }
         out
     }
 
@@ -1072,8 +1081,10 @@ impl Config {
             }
             ports.push((n, addr));
         }
-        // Health reports MAX_DRIVERS drivers: the IMU, wheels, UWB, GNSS and the LiDARs.
+        // Health reports MAX_DRIVERS drivers: the IMU, wheels, UWB, GNSS, the LiDARs, and the
+        // recorder.
         let drivers = 1
+            + usize::from(self.record.enabled)
             + usize::from(self.wheel.can.is_some())
             + usize::from(self.uwb.device.is_some())
             + usize::from(self.gnss.device.is_some())

@@ -137,11 +137,31 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let mut late = 0u64;
     let mut messages = reader.messages()?;
     let mut memory = MemoryTrace::default();
+    // A daemon recording is in the order its estimator consumed the measurements: fed as it
+    // is, the estimator sees what it saw live (the same trajectory, bit for bit).
+    let consumed_order = reader.in_consumption_order();
+    // A log cut short (a recorder that lost power) is replayed up to its damage.
+    let mut damaged: Option<String> = None;
     for item in messages.by_ref() {
-        let msg = item?;
+        let msg = match item {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!("{e:#}: replaying the messages before it");
+                damaged = Some(format!("{e:#}"));
+                break;
+            }
+        };
         bar.inc(1);
         let t = msg.measurement.time();
         memory.sample(t);
+        if consumed_order {
+            estimator.handle(&msg.measurement, &mut emit);
+            to_backend(&mut backend);
+            if write_error.borrow().is_some() {
+                break;
+            }
+            continue;
+        }
         if merge.is_late(t) {
             late += 1; // older than what the estimator has already seen: cannot be used
             continue;
@@ -277,6 +297,8 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         "aligned": estimator.is_aligned(),
         "poses": poses,
         "messages_too_late": late,
+        "consumed_order": consumed_order,
+        "damaged": damaged,
         "counters": counters,
         "start_position": estimator.start_report(),
         "topics": stats.topics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"decoded": v.decoded, "failed": v.failed, "skipped": v.skipped}))).collect::<serde_json::Map<_, _>>(),

@@ -127,6 +127,19 @@ impl LogReader {
         })
     }
 
+    /// Whether the log is a daemon recording in the order the estimator consumed it (its
+    /// channels say so, `LogWriter::recording`): a replay then feeds it in file order. Read from
+    /// the first message's channel, so a recording cut short says it too.
+    pub fn in_consumption_order(&self) -> bool {
+        let mut reader = linear_reader();
+        let mut rest: &[u8] = &self.mmap;
+        matches!(
+            next_linear(&mut reader, &mut rest),
+            Some(Ok(m)) if m.channel.metadata.get(super::writer::ORDER_KEY).map(String::as_str)
+                == Some(super::writer::ORDER_CONSUMED)
+        )
+    }
+
     /// Measurements sorted by log_time, through the file's chunk index. An error (at once) if
     /// the file has no summary, e.g. because it was cut short.
     pub fn messages_by_log_time(&self) -> Result<Messages<'_>> {

@@ -2,7 +2,10 @@
 //!
 //! Messages go through the `mcap` crate's chunked writer (zstd, ~1 MiB chunks, with message
 //! and chunk indexes and statistics in the summary), so memory stays bounded by one chunk plus
-//! one serialised message however long the log is. One serialisation buffer is reused for
+//! one serialised message however long the log is. The daemon's recorder writes unchunked
+//! instead ([`LogWriter::recording`]): each message goes to the file as a record of its own, so
+//! a file cut by a power loss reads up to its last complete message (a cut chunk loses the
+//! whole chunk). One serialisation buffer is reused for
 //! every message: a 131k-point PointCloud2 costs no allocation once the buffer has grown.
 
 use std::borrow::Cow;
@@ -20,6 +23,11 @@ use crate::sensors::{LidarScan, Measurement, TimeNs};
 
 /// QoS that `ros2 bag play` re-offers: reliable, volatile, as rosbag2 records a default
 /// publisher. rosbag2's mcap plugin reads it from the channel metadata key below.
+/// Channel metadata key of a daemon recording: `consumed` = the messages are in the order the
+/// estimator handled them (the replay feeds them in file order, without re-sorting).
+pub const ORDER_KEY: &str = "minenav_order";
+pub const ORDER_CONSUMED: &str = "consumed";
+
 const OFFERED_QOS_PROFILES: &str = "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false\n";
 
 #[derive(Clone, Copy)]
@@ -47,19 +55,39 @@ impl LogWriter<BufWriter<File>> {
     }
 }
 
+impl<S: Write> LogWriter<mcap::write::NoSeek<S>> {
+    /// A daemon recording into `sink`: unchunked and uncompressed (each message a record of
+    /// its own, written as it comes: a cut file reads up to its last complete message), never
+    /// seeking back, its channels marked [`ORDER_CONSUMED`]. The summary still has the
+    /// statistics; there is no chunk index, so it is read in file order.
+    pub fn recording(sink: S) -> Result<Self> {
+        let options = mcap::WriteOptions::new()
+            .use_chunks(false)
+            .disable_seeking(true)
+            .compression(None);
+        Self::with_options(mcap::write::NoSeek::new(sink), options, true)
+    }
+}
+
 impl<W: Write + Seek> LogWriter<W> {
     pub fn new(sink: W) -> Result<Self> {
-        let options = mcap::WriteOptions::new()
+        let options = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd));
+        Self::with_options(sink, options, false)
+    }
+
+    fn with_options(sink: W, options: mcap::WriteOptions, consumed: bool) -> Result<Self> {
+        let mcap = options
             .profile("ros2")
             .library(concat!("minenav ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(mcap::Compression::Zstd));
-        let mcap = options
             .create(sink)
             .context("cannot write the MCAP header")?;
-        let qos = BTreeMap::from([(
+        let mut qos = BTreeMap::from([(
             "offered_qos_profiles".to_string(),
             OFFERED_QOS_PROFILES.to_string(),
         )]);
+        if consumed {
+            qos.insert(ORDER_KEY.to_string(), ORDER_CONSUMED.to_string());
+        }
         Ok(Self {
             mcap,
             buf: Vec::new(),
@@ -135,6 +163,12 @@ impl<W: Write + Seek> LogWriter<W> {
         self.mcap
             .write_to_known_channel(&header, &self.buf)
             .with_context(|| format!("cannot write a message on {topic} at {publish_time} ns"))
+    }
+
+    /// Hands everything written so far to the sink and flushes it (the recorder's sink then
+    /// syncs to the device). A chunked log closes its current chunk.
+    pub fn flush(&mut self) -> Result<()> {
+        self.mcap.flush().context("cannot flush the sensor log")
     }
 
     /// Writes the summary (indexes, statistics) and footer and returns the sink, flushed.

@@ -124,7 +124,8 @@ pub struct BackendStatus {
     pub corrections: AtomicU64,
 }
 
-/// Runs `backend` on the queue's inputs until `stop`, publishing each correction in `cell`.
+/// Runs `backend` on the queue's inputs until `stop` (set once no more inputs come), taking
+/// every input queued before it, publishing each correction in `cell`.
 /// Polls the queue every few milliseconds when it is empty (keyframes come a few times a
 /// second).
 pub fn run_backend(
@@ -133,8 +134,12 @@ pub fn run_backend(
     cell: Arc<MapOdomCell>,
     status: Arc<BackendStatus>,
     stop: Arc<AtomicBool>,
+    mut store: Option<super::map_store::MapStore>,
 ) -> Backend {
+    let mut append_errors = 0u64;
     loop {
+        // Read before draining: once set, nothing more comes, so what this drain takes is all.
+        let stopping = stop.load(Ordering::Acquire);
         let mut busy = false;
         while let Some(input) = queue.take() {
             busy = true;
@@ -142,11 +147,21 @@ pub fn run_backend(
                 cell.set(c);
                 status.corrections.fetch_add(1, Ordering::Relaxed);
             }
+            // The map on disk: committed (synced) once this returns; a failure is counted and
+            // logged, the backend goes on in memory.
+            if let Some(s) = store.as_mut()
+                && let Err(e) = s.append(&input)
+            {
+                append_errors += 1;
+                if append_errors == 1 || append_errors.is_power_of_two() {
+                    tracing::error!("map: {e:#} ({append_errors} inputs not saved so far)");
+                }
+            }
         }
         if busy && let Ok(mut c) = status.counters.lock() {
             *c = backend.counters().clone();
         }
-        if stop.load(Ordering::Relaxed) {
+        if stopping {
             return backend;
         }
         if !busy {

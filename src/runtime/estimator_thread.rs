@@ -155,6 +155,8 @@ pub struct EstimatorLoop {
     /// The IMU driver's `rejected` count as last seen, and when it last grew.
     imu_rejected: u64,
     imu_rejected_at: Option<Instant>,
+    /// The recorder's end: every measurement goes there once the estimator has used it.
+    record: Option<super::recorder::RecordTap>,
 }
 
 impl EstimatorLoop {
@@ -197,6 +199,21 @@ impl EstimatorLoop {
             state: wiring.state.clone(),
             imu_rejected: 0,
             imu_rejected_at: None,
+            record: None,
+        }
+    }
+
+    /// Records every measurement the estimator consumes, in that order, through `tap`.
+    pub fn record_into(&mut self, tap: super::recorder::RecordTap) {
+        self.record = Some(tap);
+    }
+
+    /// A measurement other than the IMU's to the estimator, then to the recorder (moved: no
+    /// copy, no allocation).
+    fn consume(&mut self, m: Measurement) {
+        self.estimator.handle(&m, &mut |_| {});
+        if let Some(r) = &self.record {
+            r.offer(m);
         }
     }
 
@@ -241,13 +258,13 @@ impl EstimatorLoop {
                     .newest()
                     .saturating_sub(IMU_SILENCE.as_nanos() as i64);
                 while let Some(m) = self.merge.pop_until(limit) {
-                    self.estimator.handle(&m, &mut |_| {});
+                    self.consume(m);
                 }
             }
             std::thread::park_timeout(Duration::from_millis(50));
         }
         while let Some(m) = self.merge.pop_any() {
-            self.estimator.handle(&m, &mut |_| {});
+            self.consume(m);
         }
         self.publish_health(sink, Instant::now());
         self.save_state();
@@ -274,9 +291,9 @@ impl EstimatorLoop {
         }
         if m.time() <= self.last_imu_t || self.merge.is_late(m.time()) {
             self.merge_late += 1;
-            self.estimator.handle(&m, &mut |_| {});
+            self.consume(m);
         } else if let Some(early) = self.merge.push(m) {
-            self.estimator.handle(&early, &mut |_| {});
+            self.consume(early);
         }
     }
 
@@ -286,11 +303,14 @@ impl EstimatorLoop {
             return;
         };
         while let Some(x) = self.merge.pop_until(s.t) {
-            self.estimator.handle(&x, &mut |_| {});
+            self.consume(x);
         }
         let mut estimate: Option<PoseEstimate> = None;
         self.estimator
             .handle(&Measurement::Imu(s), &mut |e| estimate = Some(*e));
+        if let Some(r) = &self.record {
+            r.offer(Measurement::Imu(s));
+        }
         self.last_imu_t = self.last_imu_t.max(s.t);
         let Some(e) = estimate else { return };
         let bits = self.sensor_bits(now);
@@ -361,7 +381,11 @@ impl EstimatorLoop {
             *slot = l.report(now);
             count += 1;
         }
-        h.driver_count = count;
+        if let (Some(r), Some(slot)) = (&self.record, h.drivers.get_mut(count)) {
+            *slot = r.report();
+            count += 1;
+        }
+        h.driver_count = count as u64;
         sink.health(h);
     }
 }

@@ -11,10 +11,12 @@
 pub mod backend;
 pub mod estimator_thread;
 pub mod live;
+pub mod map_store;
 pub mod payload;
 pub mod published;
 pub mod publisher;
 pub mod queue;
+pub mod recorder;
 pub mod replay_feed;
 pub mod state_file;
 pub mod systemd;
@@ -62,6 +64,8 @@ pub struct RunReport {
     pub backend: Option<crate::backend::BackendCounters>,
     /// Navigation went on from the state saved before a restart.
     pub resumed: bool,
+    /// The recorder's counters, when it ran (`[record]`).
+    pub recorder: Option<recorder::RecorderStatsOwned>,
 }
 
 /// Handles shared between the runtime's threads.
@@ -200,26 +204,49 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let mut estimator = Estimator::new(cfg)?;
     // A live restart within `daemon.resume_max_age_s` navigates on from the saved state.
     let state_path = wiring.state.as_ref().and(state_file::path(cfg));
+    let mut resumed = false;
     if let Some(path) = &state_path {
         match state_file::read(path, cfg) {
-            Ok(Some(r)) => estimator.resume_from(r),
+            Ok(Some(r)) => {
+                estimator.resume_from(r);
+                resumed = true;
+            }
             Ok(None) => {}
             Err(e) => tracing::warn!("{e:#}: not resumed, aligning afresh"),
         }
     }
-    // The backend thread: keyframes in, corrections out, never in the estimator's way.
+    // The backend thread: keyframes in, corrections out, never in the estimator's way. It
+    // stops only once the estimator thread has ended (its own flag), after taking every input
+    // left in the queue: a SIGTERM loses no keyframe.
+    let backend_stop = Arc::new(AtomicBool::new(false));
     let backend_thread = if cfg.backend.enabled {
-        let b = backend::backend_of(cfg)?;
+        let mut b = backend::backend_of(cfg)?;
+        // The map in the state directory: restored when the navigation resumes, appended to.
+        let store = state_path.as_ref().and_then(|p| {
+            let o = [
+                cfg.origin.latitude_deg,
+                cfg.origin.longitude_deg,
+                cfg.origin.height_m,
+            ];
+            map_store::restore::open(
+                &map_store::restore::dir_beside(p),
+                o,
+                resumed,
+                &mut b,
+                &wiring.cell,
+            )
+            .map(|s| s.0)
+        });
         let (q, cell, stop) = (
             Arc::clone(&wiring.keyframes),
             Arc::clone(&wiring.cell),
-            Arc::clone(&wiring.stop),
+            Arc::clone(&backend_stop),
         );
         let status = Arc::new(backend::BackendStatus::default());
         Some(
             std::thread::Builder::new()
                 .name("backend".into())
-                .spawn(move || backend::run_backend(b, q, cell, status, stop))
+                .spawn(move || backend::run_backend(b, q, cell, status, stop, store))
                 .context("spawning the backend thread")?,
         )
     } else {
@@ -228,7 +255,21 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let frame = crate::earth::EnuFrame::new(cfg.origin_geodetic());
     let prefix = cfg.daemon.service_prefix.clone();
     let iox_config = cfg.daemon.iceoryx2_config.clone();
-    let looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
+    let mut looper = EstimatorLoop::new(estimator, frame, imu_link, others, wiring);
+    // The recorder: what the estimator consumed, in that order, on a thread of its own.
+    let recorder_thread = if cfg.record.enabled {
+        let dir = recorder::directory(&cfg.record)?;
+        let (tap, body) = recorder::recorder(&cfg.record, dir, Box::new(recorder::files::Files));
+        looper.record_into(tap);
+        Some(
+            std::thread::Builder::new()
+                .name("recorder".into())
+                .spawn(body)
+                .context("spawning the recorder thread")?,
+        )
+    } else {
+        None
+    };
     // The publisher's ports live on the estimator thread; it says whether it could create them
     // before any driver starts (a second daemon is refused here).
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<()>>(1);
@@ -255,11 +296,11 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         Ok(Ok(())) => {}
         Ok(Err(e)) => {
             let _ = estimator_thread.join();
-            stop_backend(&wiring.stop, backend_thread);
+            stop_backend(&backend_stop, backend_thread);
             return Err(e);
         }
         Err(_) => {
-            stop_backend(&wiring.stop, backend_thread);
+            stop_backend(&backend_stop, backend_thread);
             return Err(anyhow!("the estimator thread ended before publishing"));
         }
     }
@@ -309,6 +350,15 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let (estimator, publish_failures) = estimator_thread
         .join()
         .map_err(|_| anyhow!("the estimator thread panicked"))??;
+    // The estimator thread has dropped its end: the recorder writes what is left and closes.
+    let recorder = match recorder_thread {
+        Some(t) => Some(
+            t.join()
+                .map_err(|_| anyhow!("the recorder thread panicked"))?,
+        ),
+        None => None,
+    };
+    backend_stop.store(true, Ordering::Release);
     let backend = match backend_thread {
         Some(t) => Some(
             t.join()
@@ -340,6 +390,7 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         keyframes_refused: wiring.keyframes.refused.load(Ordering::Relaxed),
         backend,
         resumed: estimator.resumed(),
+        recorder,
     })
 }
 

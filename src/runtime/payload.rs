@@ -74,6 +74,8 @@ pub mod kind {
     pub const GNSS: u32 = 5;
     /// A recorded log in place of the drivers (`minenav run --replay`).
     pub const REPLAY: u32 = 6;
+    /// The recorder (`[record]`; docs/formats.md says what its counters mean).
+    pub const RECORDER: u32 = 7;
 }
 
 /// One driver's counters (all cumulative since start).
@@ -253,6 +255,7 @@ fn kind_name(k: u32) -> &'static str {
         kind::UWB => "uwb",
         kind::GNSS => "gnss",
         kind::REPLAY => "replay",
+        kind::RECORDER => "recorder",
         _ => "none",
     }
 }
