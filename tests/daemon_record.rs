@@ -217,9 +217,9 @@ fn a_full_disk_ends_the_file_readable_and_is_counted() {
     );
     assert!(stats.disk_errors >= 2, "{stats:?}");
     assert_eq!(stats.files_opened, files.len() as u64);
-    assert!(stats.dropped_no_file > 0);
+    assert!(stats.dropped_disk > 0);
     assert_eq!(
-        stats.written + stats.dropped_no_file + stats.not_encodable,
+        stats.written + stats.dropped_disk + stats.not_encodable,
         ms.len() as u64,
         "each message written or counted: {stats:?}"
     );
@@ -322,6 +322,10 @@ fn run_daemon(sim: &Path, prefix: &str, extra: &str, dir: &Path) -> (Vec<PosePay
         match open_pose_subscriber(&node, prefix) {
             Ok(s) => break s,
             Err(e) => {
+                if daemon.try_wait().unwrap().is_some() {
+                    let out = daemon.wait_with_output().unwrap();
+                    panic!("daemon ended: {}", String::from_utf8_lossy(&out.stderr));
+                }
                 assert!(Instant::now() < deadline, "no pose service: {e:#}");
                 std::thread::sleep(Duration::from_millis(2));
             }
@@ -455,7 +459,7 @@ fn a_filling_tmpfs_never_stops_the_navigation() {
         &sim,
         &prefix("tmpfs"),
         &format!(
-            "[record]\nenabled = true\ndirectory = \"{}\"\ndisk_budget_mb = 100.0\n",
+            "[record]\nenabled = true\ndirectory = \"{}\"\nmax_file_mb = 10.0\ndisk_budget_mb = 100.0\n",
             mnt.display()
         ),
         dir.path(),

@@ -1,6 +1,6 @@
 //! The estimator thread does not touch the heap per IMU sample once aligned: queue → merge →
 //! estimator → pose payload → sink, with wheel ticks merged in and the 1 Hz health report,
-//! counted by an allocator that counts only on that thread.
+//! counted by an allocator that counts only on that thread; with the recording on.
 
 use minenav::config::Config;
 use minenav::estimator::Estimator;
@@ -70,13 +70,27 @@ fn estimator_thread_does_not_allocate_per_imu_sample() {
     let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
     let (imu_tx, _, imu) = wiring.link("imu", kind::IMU, 0);
     let (wheel_tx, _, wheel) = wiring.link("wheel", kind::WHEEL, 0);
-    let looper = EstimatorLoop::new(
+    let mut looper = EstimatorLoop::new(
         Estimator::new(&cfg).unwrap(),
         frame,
         imu,
         vec![wheel],
         &wiring,
     );
+    // Recording on: every measurement also goes to the recorder (its thread's allocations are
+    // not counted; the hand-over on this thread must not allocate).
+    let rec_dir = tempfile::tempdir().unwrap();
+    let rec_cfg = minenav::runtime::recorder::RecordConfig {
+        enabled: true,
+        ..Default::default()
+    };
+    let (tap, body) = minenav::runtime::recorder::recorder(
+        &rec_cfg,
+        rec_dir.path().to_path_buf(),
+        Box::new(minenav::runtime::recorder::files::Files),
+    );
+    looper.record_into(tap);
+    let recorder = std::thread::spawn(body);
     let wake = Arc::clone(&wiring.wake);
     let estimator_thread = std::thread::spawn(move || {
         let mut sink = Recorder {
@@ -106,6 +120,8 @@ fn estimator_thread_does_not_allocate_per_imu_sample() {
     }
     drop((imu_tx, wheel_tx));
     let sink = estimator_thread.join().unwrap();
+    let recorded = recorder.join().unwrap();
+    assert_eq!(recorded.written, 3000 + 600, "{recorded:?}");
     assert_eq!(sink.at_pose.len(), 3000);
     assert!(sink.health >= 3, "health reports: {}", sink.health);
     let first_nav = sink.at_pose.iter().position(|p| p.0).expect("aligned");

@@ -49,8 +49,8 @@ pub struct RecorderStats {
     pub written: AtomicU64,
     /// Writes that failed (each ends its file).
     pub disk_errors: AtomicU64,
-    /// Dropped while no file was open after a failure.
-    pub dropped_no_file: AtomicU64,
+    /// Lost to a failing disk: the write failed, or no file was open after a failure.
+    pub dropped_disk: AtomicU64,
     /// Measurements that cannot be written (a LiDAR name that makes no topic).
     pub not_encodable: AtomicU64,
     pub files_opened: AtomicU64,
@@ -116,7 +116,7 @@ impl RecordTap {
             frames_good: get(&s.written),
             bad_frame: get(&s.not_encodable),
             device_errors: get(&s.disk_errors),
-            gaps: get(&s.dropped_no_file),
+            gaps: get(&s.dropped_disk),
             resyncs: get(&s.files_opened),
             rejected: get(&s.files_removed),
             queued: get(&s.handed),
@@ -197,7 +197,7 @@ pub struct RecorderStatsOwned {
     pub queue_full: u64,
     pub written: u64,
     pub disk_errors: u64,
-    pub dropped_no_file: u64,
+    pub dropped_disk: u64,
     pub not_encodable: u64,
     pub files_opened: u64,
     pub files_removed: u64,
@@ -211,7 +211,7 @@ impl RecorderStatsOwned {
             queue_full: g(&s.queue_full),
             written: g(&s.written),
             disk_errors: g(&s.disk_errors),
-            dropped_no_file: g(&s.dropped_no_file),
+            dropped_disk: g(&s.dropped_disk),
             not_encodable: g(&s.not_encodable),
             files_opened: g(&s.files_opened),
             files_removed: g(&s.files_removed),
@@ -262,12 +262,12 @@ impl Writer<'_> {
         }
         if self.current.is_none() {
             if self.retry_at.is_some_and(|r| t < r) {
-                self.stats.dropped_no_file.fetch_add(1, Ordering::Relaxed);
+                self.stats.dropped_disk.fetch_add(1, Ordering::Relaxed);
                 return;
             }
             if let Err(e) = self.open(t) {
                 self.fail(&e, t);
-                self.stats.dropped_no_file.fetch_add(1, Ordering::Relaxed);
+                self.stats.dropped_disk.fetch_add(1, Ordering::Relaxed);
                 return;
             }
         }
@@ -285,7 +285,10 @@ impl Writer<'_> {
                 let due = c.sink.borrow().sync_due();
                 if due { c.log.flush().err() } else { None }
             }
-            Err(e) if disk_failed => Some(e),
+            Err(e) if disk_failed => {
+                self.stats.dropped_disk.fetch_add(1, Ordering::Relaxed);
+                Some(e)
+            }
             Err(e) => {
                 // Nothing reached the file: the message did not encode.
                 if self.stats.not_encodable.fetch_add(1, Ordering::Relaxed) == 0 {
