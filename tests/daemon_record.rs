@@ -476,3 +476,78 @@ fn a_filling_tmpfs_never_stops_the_navigation() {
     );
     assert!(got.len() > 100);
 }
+
+/// SIGTERM part-way through a drive: the daemon finishes its work — the recording closed with
+/// its summary (every message the estimator consumed in it) — tells systemd STOPPING=1, and
+/// exits 0.
+#[test]
+fn sigterm_closes_the_recording_notifies_stopping_and_exits_0() {
+    use std::os::linux::net::SocketAddrExt;
+    use std::os::unix::net::{SocketAddr, UnixDatagram};
+    let dir = tempfile::tempdir().unwrap();
+    let sim = short_drive_log(dir.path());
+    let prefix = prefix("sigterm");
+    let rec = dir.path().join("rec");
+    let cfg = dir.path().join("c.toml");
+    let base = std::fs::read_to_string(sim.join("config.toml")).unwrap();
+    std::fs::write(
+        &cfg,
+        format!(
+            "{base}\n[daemon]\nservice_prefix = \"{prefix}\"\n[record]\nenabled = true\n\
+             directory = \"{}\"\n",
+            rec.display()
+        ),
+    )
+    .unwrap();
+    let name = format!("minenav-rec-notify-{}", std::process::id());
+    let sock =
+        UnixDatagram::bind_addr(&SocketAddr::from_abstract_name(name.as_bytes()).unwrap()).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let daemon = Command::new(BIN)
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .arg("--replay")
+        .arg(sim.join("sensors.mcap"))
+        .args(["--speed", "2"])
+        .env("NOTIFY_SOCKET", format!("@{name}"))
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut msgs = Vec::new();
+    let mut buf = [0u8; 512];
+    let mut termed = None;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(30) {
+        if let Ok(n) = sock.recv(&mut buf) {
+            msgs.push(String::from_utf8_lossy(&buf[..n]).to_string());
+        }
+        if termed.is_none() && msgs.iter().any(|m| m.starts_with("STATUS=navigating")) {
+            let _ = Command::new("kill").arg(daemon.id().to_string()).status();
+            termed = Some(Instant::now());
+        }
+        if msgs.iter().any(|m| m.contains("STOPPING=1")) {
+            break;
+        }
+    }
+    let out = daemon.wait_with_output().unwrap();
+    let took = termed.expect("navigating before the SIGTERM").elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit 0 on SIGTERM: {err}");
+    assert!(msgs.iter().any(|m| m.contains("STOPPING=1")), "{msgs:?}");
+    let files = recordings(&rec);
+    assert_eq!(files.len(), 1, "{err}");
+    let (got, damage) = read_all(&files[0]);
+    assert_eq!(damage, None, "the recording is finished, summary and all");
+    let summary = LogReader::open(&files[0]).unwrap().summary().unwrap();
+    assert!(summary.from_index, "its summary section is there");
+    assert_eq!(summary.message_count, got.len() as u64);
+    eprintln!(
+        "stopped {:.2} s after SIGTERM; {} messages recorded (of the drive's {})",
+        took.as_secs_f64(),
+        got.len(),
+        read_all(&sim.join("sensors.mcap")).0.len()
+    );
+    // Stopped part-way: the drive was not over.
+    assert!(got.len() < read_all(&sim.join("sensors.mcap")).0.len());
+}
