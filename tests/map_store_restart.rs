@@ -4,22 +4,27 @@
 //! power cut leaves). The restarted backend, restored from the store, has every committed
 //! keyframe, the same graph poses and correction as the uninterrupted backend had after k
 //! inputs, bit for bit, and after the rest of the drive the same final poses: the same frame.
-//! (The daemon process itself is not killed here: see the closing note of issue 18.)
+//! And the daemon itself: `minenav run --replay` killed with SIGKILL at random moments,
+//! restarted on the rest of the drive, resumes with every keyframe it had committed.
 
 use minenav::backend::{Backend, BackendInput};
 use minenav::config::Config;
 use minenav::estimator::Estimator;
 use minenav::runtime::backend::{MapOdomCell, backend_of};
 use minenav::runtime::map_store::{MapStore, restore};
+use minenav::runtime::payload::PosePayload;
+use minenav::runtime::published::status;
+use minenav::runtime::publisher::{node_builder, open_pose_subscriber};
 use rand::{RngExt, SeedableRng};
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_minenav");
 
-/// The backend's inputs of the short corridor with its LiDAR (3 s static start, 30 m).
-fn inputs(dir: &Path) -> (Config, Vec<BackendInput>) {
+/// The short corridor with its LiDAR (3 s static start, 30 m), simulated into `dir/sim`.
+fn lidar_sim(dir: &Path) -> std::path::PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scenario = dir.join("scenario.toml");
     std::fs::write(
@@ -39,6 +44,12 @@ fn inputs(dir: &Path) -> (Config, Vec<BackendInput>) {
             .unwrap()
             .success()
     );
+    sim
+}
+
+/// The backend's inputs of [`lidar_sim`].
+fn inputs(dir: &Path) -> (Config, Vec<BackendInput>) {
+    let sim = lidar_sim(dir);
     let cfg = Config::load(&sim.join("config.toml")).unwrap();
     let mut est = Estimator::new(&cfg).unwrap();
     let got = Arc::new(Mutex::new(Vec::new()));
@@ -186,4 +197,168 @@ fn a_fresh_alignment_keeps_the_old_map_aside() {
     assert_eq!(aside.len(), 1, "{aside:?}");
     let (_, back, _) = MapStore::open(&dir.path().join(&aside[0]), origin).unwrap();
     assert_eq!(back.len(), 1);
+}
+
+/// Poses published on `prefix` until `child` ends (or is killed by `kill_after`).
+fn watch(
+    child: &mut std::process::Child,
+    prefix: &str,
+    kill_after: Option<Duration>,
+) -> Vec<PosePayload> {
+    let node = node_builder(None)
+        .unwrap()
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let sub = loop {
+        match open_pose_subscriber(&node, prefix) {
+            Ok(s) => break s,
+            Err(e) => {
+                assert!(child.try_wait().unwrap().is_none(), "daemon ended");
+                assert!(Instant::now() < deadline, "no pose service: {e:#}");
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+    };
+    let mut got: Vec<PosePayload> = Vec::new();
+    let mut navigating_at = None;
+    while child.try_wait().unwrap().is_none() {
+        while let Some(p) = sub.receive().unwrap() {
+            got.push(*p);
+        }
+        if navigating_at.is_none() && got.iter().any(|p| p.status & status::NAVIGATING != 0) {
+            navigating_at = Some(Instant::now());
+        }
+        if let (Some(t), Some(d)) = (navigating_at, kill_after)
+            && t.elapsed() >= d
+        {
+            child.kill().unwrap(); // SIGKILL
+            let _ = child.wait();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    while let Some(p) = sub.receive().unwrap() {
+        got.push(*p);
+    }
+    got
+}
+
+#[test]
+fn kill_9_in_a_replayed_drive_resumes_with_every_committed_keyframe() {
+    let t0 = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let sim = lidar_sim(dir.path());
+    let log: Vec<_> = minenav::log::LogReader::open(&sim.join("sensors.mcap"))
+        .unwrap()
+        .messages()
+        .unwrap()
+        .map(|m| m.unwrap().measurement)
+        .collect();
+    let base = std::fs::read_to_string(sim.join("config.toml")).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    // Two by default (≈ 20 s); MINENAV_KILL_TRIALS=10 for the issue's ten.
+    let trials: usize = std::env::var("MINENAV_KILL_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    for trial in 0..trials {
+        let state = dir.path().join(format!("state{trial}"));
+        std::fs::create_dir_all(&state).unwrap();
+        let prefix = format!("minenav-kill-{trial}-{}", std::process::id());
+        let cfg = state.join("c.toml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "{base}\n[daemon]\nservice_prefix = \"{prefix}\"\nstate_file = \"{}\"\n",
+                state.join("nav-state.json").display()
+            ),
+        )
+        .unwrap();
+        let run = |log: &Path| {
+            Command::new(BIN)
+                .args(["run", "--config"])
+                .arg(&cfg)
+                .arg("--replay")
+                .arg(log)
+                .args(["--speed", "4"])
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        };
+        let kill_after = Duration::from_millis(rng.random_range(500..3500));
+        let mut first = run(&sim.join("sensors.mcap"));
+        let before = watch(&mut first, &prefix, Some(kill_after));
+        // What was committed: a copy of the map read as the restart will read it.
+        let copy = dir.path().join(format!("copy{trial}"));
+        std::fs::create_dir_all(&copy).unwrap();
+        for e in std::fs::read_dir(state.join("map")).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), copy.join(e.file_name())).unwrap();
+        }
+        let c = Config::load(&cfg).unwrap();
+        let o = [
+            c.origin.latitude_deg,
+            c.origin.longitude_deg,
+            c.origin.height_m,
+        ];
+        let (_, saved, rec) = MapStore::open(&copy, o).unwrap();
+        // The rest of the drive from the saved state's time.
+        let text = std::fs::read_to_string(state.join("nav-state.json")).unwrap();
+        let t_state = serde_json::from_str::<serde_json::Value>(&text).unwrap()["t_ns"]
+            .as_i64()
+            .unwrap();
+        let rest = state.join("rest.mcap");
+        let mut w = minenav::log::LogWriter::create(&rest).unwrap();
+        for m in log.iter().filter(|m| m.time() > t_state) {
+            w.write(m).unwrap();
+        }
+        w.finish().unwrap();
+        let mut second = run(&rest);
+        let after = watch(&mut second, &prefix, None);
+        let out = second.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        assert!(
+            err.contains(&format!(
+                "map: {} keyframes ({} records) restored",
+                rec.keyframes, rec.records
+            )),
+            "{} committed keyframes said restored: {err}",
+            rec.keyframes
+        );
+        assert!(rec.keyframes > 0 || saved.is_empty());
+        // The jump: where the two daemons published the same instant.
+        let by_t: std::collections::HashMap<i64, &PosePayload> =
+            before.iter().map(|p| (p.t_ns, p)).collect();
+        let mut jump = 0.0f64;
+        let mut overlap = 0;
+        for p in &after {
+            if let Some(q) = by_t.get(&p.t_ns) {
+                let d: f64 = (0..3)
+                    .map(|k| (p.position_m[k] - q.position_m[k]).powi(2))
+                    .sum();
+                jump = jump.max(d.sqrt());
+                overlap += 1;
+            }
+        }
+        assert!(
+            after.iter().all(|p| p.status & status::RESUMED != 0),
+            "resumed from the saved state"
+        );
+        eprintln!(
+            "trial {trial}: SIGKILL {:.1} s after navigating; {} keyframes committed ({} torn \
+             bytes); restart from the state at {:.2} s before the last pose; {} poses in both, \
+             largest difference {:.4} m",
+            kill_after.as_secs_f64(),
+            rec.keyframes,
+            rec.torn_bytes,
+            (before.last().unwrap().t_ns - t_state) as f64 * 1e-9,
+            overlap,
+            jump
+        );
+        assert!(overlap > 0);
+        assert!(jump <= 0.02, "position jump {jump} m at the restart");
+    }
+    eprintln!("took {:.1} s", t0.elapsed().as_secs_f64());
 }

@@ -136,26 +136,24 @@ pub fn run_backend(
     stop: Arc<AtomicBool>,
     mut store: Option<super::map_store::MapStore>,
 ) -> Backend {
-    let mut append_errors = 0u64;
     loop {
         // Read before draining: once set, nothing more comes, so what this drain takes is all.
         let stopping = stop.load(Ordering::Acquire);
         let mut busy = false;
         while let Some(input) = queue.take() {
             busy = true;
+            // Already in the restored map (a replayed log restarted before its end).
+            if store.as_ref().is_some_and(|s| s.holds(&input)) {
+                continue;
+            }
             if let Some(c) = backend.handle(&input) {
                 cell.set(c);
                 status.corrections.fetch_add(1, Ordering::Relaxed);
             }
             // The map on disk: committed (synced) once this returns; a failure is counted and
             // logged, the backend goes on in memory.
-            if let Some(s) = store.as_mut()
-                && let Err(e) = s.append(&input)
-            {
-                append_errors += 1;
-                if append_errors == 1 || append_errors.is_power_of_two() {
-                    tracing::error!("map: {e:#} ({append_errors} inputs not saved so far)");
-                }
+            if let Some(s) = store.as_mut() {
+                s.save(&input);
             }
         }
         if busy && let Ok(mut c) = status.counters.lock() {

@@ -139,7 +139,10 @@ impl PoseSink for IceoryxSink {
 /// Runs the daemon until the input ends (replay) or `stop` is set (a signal).
 pub fn run(cfg: &Config, input: &Input, stop: Arc<AtomicBool>) -> Result<RunReport> {
     let mut wiring = Wiring::new(stop);
-    if matches!(input, Input::Live) && state_file::path(cfg).is_some() {
+    // A replay saves and resumes a state (and the map beside it) only where the config names
+    // the file: a test of a restart, never a replay under the unit's $STATE_DIRECTORY.
+    let replay_with_state = cfg.daemon.state_file.is_some();
+    if (matches!(input, Input::Live) || replay_with_state) && state_file::path(cfg).is_some() {
         wiring.state = Some(Arc::default());
     }
     run_with(cfg, input, &wiring)

@@ -17,6 +17,7 @@ pub mod codec;
 pub mod restore;
 
 use crate::backend::BackendInput;
+use crate::sensors::TimeNs;
 use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
@@ -61,6 +62,19 @@ pub struct MapStore {
     file: File,
     len: u64,
     buf: Vec<u8>,
+    /// The newest input time in the store: inputs up to it are in the map already (a replayed
+    /// log restarted before its end gives them again).
+    newest: Option<TimeNs>,
+    /// Appends that failed (logged).
+    pub errors: u64,
+}
+
+fn time_of(i: &BackendInput) -> TimeNs {
+    match i {
+        BackendInput::Keyframe(k) => k.t,
+        BackendInput::Beacon { t, .. } => *t,
+        BackendInput::Gnss(g) => g.t,
+    }
 }
 
 fn segment_name(n: usize) -> String {
@@ -190,6 +204,8 @@ impl MapStore {
             file,
             len: good as u64,
             buf: Vec::new(),
+            newest: inputs.iter().map(time_of).max(),
+            errors: 0,
         };
         store.write_index()?;
         Ok((store, inputs, rec))
@@ -230,6 +246,24 @@ impl MapStore {
             .with_context(|| format!("cannot append to {}", path.display()))?;
         self.len += self.buf.len() as u64;
         Ok(())
+    }
+
+    /// Whether `input` is no newer than what the store holds (given again: not to be taken).
+    pub fn holds(&self, input: &BackendInput) -> bool {
+        self.newest.is_some_and(|t| time_of(input) <= t)
+    }
+
+    /// [`Self::append`], a failure logged and counted instead of returned: the backend goes
+    /// on in memory.
+    pub fn save(&mut self, input: &BackendInput) {
+        if let Err(e) = self.append(input) {
+            self.errors += 1;
+            if self.errors.is_power_of_two() {
+                tracing::error!("map: {e:#} ({} inputs not saved so far)", self.errors);
+            }
+        } else {
+            self.newest = self.newest.max(Some(time_of(input)));
+        }
     }
 
     /// The open segment becomes sealed at its length; the next one is opened.
