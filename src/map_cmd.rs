@@ -1,6 +1,8 @@
 //! `minenav map info OUT` and `minenav map export OUT -o DIR [--format …] [--voxel M]
 //! [--frame enu|wgs84]`: the map of a replay's output directory, rebuilt from the inputs the
-//! replay kept there (`map_files::MapInputs`), without the log.
+//! replay kept there (`map_files::MapInputs`), without the log; or of a daemon's state
+//! directory (`DIR/map`, docs/formats.md "The map on disk") with `--config`, its saved inputs
+//! run through the config's backend.
 
 use crate::earth::EnuFrame;
 use crate::map::{GlobalMap, MapFormat, MapSummary};
@@ -19,8 +21,11 @@ pub struct MapArgs {
 pub enum MapCommand {
     /// Extent, points, keyframes, targets, length driven and time span of a run's map.
     Info {
-        /// A `minenav replay` output directory.
+        /// A `minenav replay` output directory, or the daemon's state directory.
         run: PathBuf,
+        /// With a state directory: the daemon's config (origin, backend, targets, voxel).
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// One JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -36,8 +41,11 @@ pub enum MapCommand {
     },
     /// Writes a run's map as PCD, LAS, PLY, GeoJSON, PNG or SVG.
     Export {
-        /// A `minenav replay` output directory.
+        /// A `minenav replay` output directory, or the daemon's state directory.
         run: PathBuf,
+        /// With a state directory: the daemon's config (origin, backend, targets, voxel).
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// Directory the files go into.
         #[arg(short = 'o', long = "output")]
         output: PathBuf,
@@ -61,28 +69,50 @@ pub fn run(args: &MapArgs) -> Result<()> {
     match &args.command {
         MapCommand::Info {
             run,
+            config,
             json,
             revisits,
             revisit_cell_m,
             revisit_gap_s,
         } => {
             let revisits = revisits.then_some((*revisit_cell_m, *revisit_gap_s));
-            info(run, *json, revisits)
+            info(run, config.as_deref(), *json, revisits)
         }
         MapCommand::Export {
             run,
+            config,
             output,
             format,
             voxel,
             frame,
             picture_px,
-        } => export(run, output, format, *voxel, *frame, *picture_px),
+        } => export(
+            run,
+            config.as_deref(),
+            output,
+            format,
+            *voxel,
+            *frame,
+            *picture_px,
+        ),
     }
 }
 
 /// A run's map built at `voxel` (default: the run's), and the seconds the merge took.
-fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(RunMap, GlobalMap, f64)> {
-    let mut r = MapInputs::load(run)?;
+fn load(
+    run: &std::path::Path,
+    config: Option<&std::path::Path>,
+    voxel: Option<f64>,
+) -> Result<(RunMap, GlobalMap, f64)> {
+    use crate::runtime::map_store::run_map;
+    let mut r = match (run_map::map_dir(run), config) {
+        (Some(_), Some(c)) => run_map::load(run, &crate::config::Config::load(c)?)?,
+        (Some(_), None) => anyhow::bail!(
+            "{} holds a daemon's saved map: give the daemon's config with --config",
+            run.display()
+        ),
+        (None, _) => MapInputs::load(run)?,
+    };
     let (clouds, poses) = (std::mem::take(&mut r.clouds), std::mem::take(&mut r.poses));
     let inputs = &r.inputs;
     let voxel = voxel.unwrap_or(inputs.voxel_m);
@@ -93,7 +123,12 @@ fn load(run: &std::path::Path, voxel: Option<f64>) -> Result<(RunMap, GlobalMap,
 }
 
 /// `revisits`: (cell edge m, pass gap s) of the doubled-wall measure, when asked for.
-fn info(run: &std::path::Path, json: bool, revisits: Option<(f64, f64)>) -> Result<()> {
+fn info(
+    run: &std::path::Path,
+    config: Option<&std::path::Path>,
+    json: bool,
+    revisits: Option<(f64, f64)>,
+) -> Result<()> {
     if let Some((cell, gap)) = revisits {
         anyhow::ensure!(
             cell.is_finite() && (0.05..=10.0).contains(&cell),
@@ -104,7 +139,7 @@ fn info(run: &std::path::Path, json: bool, revisits: Option<(f64, f64)>) -> Resu
             "--revisit-gap-s {gap}: must be a positive number of seconds"
         );
     }
-    let (r, map, build_s) = load(run, None)?;
+    let (r, map, build_s) = load(run, config, None)?;
     let inputs = &r.inputs;
     let s = MapSummary::new(&map, &r.trajectory, &inputs.targets);
     let rev = revisits.map(|(cell, gap)| crate::map::revisits::revisits(&map, cell, gap));
@@ -176,6 +211,7 @@ fn info(run: &std::path::Path, json: bool, revisits: Option<(f64, f64)>) -> Resu
 
 fn export(
     run: &std::path::Path,
+    config: Option<&std::path::Path>,
     output: &std::path::Path,
     formats: &[MapFormat],
     voxel: Option<f64>,
@@ -186,7 +222,7 @@ fn export(
         (64..=16_384).contains(&picture_px),
         "--picture-px {picture_px}: must be in 64…16384"
     );
-    let (r, map, build_s) = load(run, voxel)?;
+    let (r, map, build_s) = load(run, config, voxel)?;
     let (inputs, trajectory) = (&r.inputs, &r.trajectory);
     let formats: Vec<MapFormat> = if formats.is_empty() {
         crate::map::MapConfig::default().formats

@@ -359,6 +359,47 @@ fn kill_9_in_a_replayed_drive_resumes_with_every_committed_keyframe() {
         );
         assert!(overlap > 0);
         assert!(jump <= 0.02, "position jump {jump} m at the restart");
+        if trial == 0 {
+            // `minenav map info|export` on the state directory: the whole drive's map.
+            let (_, all, _) = MapStore::open(&state.join("map"), o).unwrap();
+            let keyframes = all
+                .iter()
+                .filter(|i| matches!(i, BackendInput::Keyframe(_)))
+                .count();
+            let out = Command::new(BIN)
+                .args(["map", "info", "--json", "--config"])
+                .arg(&cfg)
+                .arg(&state)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert_eq!(info["keyframes"], keyframes, "{info}");
+            assert!(info["points"].as_u64().unwrap() > 1000, "{info}");
+            let export = state.join("export");
+            let out = Command::new(BIN)
+                .args(["map", "export", "--format", "pcd", "--config"])
+                .arg(&cfg)
+                .arg(&state)
+                .arg("-o")
+                .arg(&export)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            assert!(export.join("map.pcd").metadata().unwrap().len() > 10_000);
+            eprintln!(
+                "map info on the state directory: {keyframes} keyframes, {} points",
+                info["points"]
+            );
+        }
     }
     eprintln!("took {:.1} s", t0.elapsed().as_secs_f64());
 }

@@ -15,6 +15,7 @@
 
 pub mod codec;
 pub mod restore;
+pub mod run_map;
 
 use crate::backend::BackendInput;
 use crate::sensors::TimeNs;
@@ -106,10 +107,17 @@ fn records(bytes: &[u8]) -> (Vec<&[u8]>, usize) {
 }
 
 impl MapStore {
-    /// Opens the map in `dir` (created if absent) for the frame `origin`; returns the store,
-    /// the inputs it holds in order, and what was recovered.
-    pub fn open(dir: &Path, origin: [f64; 3]) -> Result<(Self, Vec<BackendInput>, Recovered)> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    /// The inputs of the map in `dir` (of the frame `origin`), without writing anything (a
+    /// map a running daemon appends to may be read): the inputs, and what was recovered.
+    pub fn read(dir: &Path, origin: [f64; 3]) -> Result<(Vec<BackendInput>, Recovered)> {
+        let (inputs, rec, _, _) = Self::read_all(dir, origin)?;
+        Ok((inputs, rec))
+    }
+
+    fn read_all(
+        dir: &Path,
+        origin: [f64; 3],
+    ) -> Result<(Vec<BackendInput>, Recovered, Index, usize)> {
         let index_path = dir.join("index.json");
         let index = match std::fs::read_to_string(&index_path) {
             Ok(text) => {
@@ -183,6 +191,15 @@ impl MapStore {
             take(p, &index.open)?;
         }
         rec.torn_bytes = (bytes.len() - good) as u64;
+        Ok((inputs, rec, index, good))
+    }
+
+    /// Opens the map in `dir` (created if absent) for the frame `origin`; returns the store,
+    /// the inputs it holds in order, and what was recovered. A torn tail is cut off here.
+    pub fn open(dir: &Path, origin: [f64; 3]) -> Result<(Self, Vec<BackendInput>, Recovered)> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let (inputs, rec, index, good) = Self::read_all(dir, origin)?;
+        let open_path = dir.join(&index.open);
         let file = OpenOptions::new()
             .create(true)
             .append(true)
