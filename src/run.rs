@@ -46,6 +46,19 @@ pub fn run(args: &RunArgs) -> Result<()> {
         report.keyframes,
         report.keyframes_refused
     );
+    if let Some(r) = &report.recorder {
+        eprintln!(
+            "run: recorded {} of {} measurements in {} files ({} refused by the full queue, {} \
+             disk errors, {} lost to the disk, {} files removed for the budget)",
+            r.written,
+            r.handed,
+            r.files_opened,
+            r.queue_full,
+            r.disk_errors,
+            r.dropped_disk,
+            r.files_removed
+        );
+    }
     Ok(())
 }
 

@@ -326,7 +326,14 @@ impl Writer<'_> {
         self.stats
             .files_removed
             .fetch_add(removed, Ordering::Relaxed);
-        let path = self.dir.join(files::file_name(t));
+        // A name taken (a log replayed twice into one directory): the next nanosecond's.
+        let mut path = self.dir.join(files::file_name(t));
+        for k in 1..1000 {
+            if !path.exists() {
+                break;
+            }
+            path = self.dir.join(files::file_name(t.saturating_add(k)));
+        }
         let disk = self
             .storage
             .create(&path)
