@@ -54,6 +54,9 @@ pub struct Config {
     /// The live Foxglove view (`minenav run`, `minenav replay --view`).
     #[serde(default, skip_serializing)]
     pub view: crate::runtime::view::ViewConfig,
+    /// `minenav run`'s recording of its sensor inputs.
+    #[serde(default, skip_serializing)]
+    pub record: crate::runtime::recorder::RecordConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -1003,6 +1006,12 @@ impl Config {
                 message,
             });
         }
+        for (k, message) in self.record.problems() {
+            out.push(Problem {
+                path: vec![Seg::Key("record"), Seg::Key(k)],
+                message,
+            });
+        }
         out
     }
 
@@ -1085,8 +1094,10 @@ impl Config {
             }
             ports.push((n, addr));
         }
-        // Health reports MAX_DRIVERS drivers: the IMU, wheels, UWB, GNSS and the LiDARs.
+        // Health reports MAX_DRIVERS drivers: the IMU, wheels, UWB, GNSS, the LiDARs, and the
+        // recorder.
         let drivers = 1
+            + usize::from(self.record.enabled)
             + usize::from(self.wheel.can.is_some())
             + usize::from(self.uwb.device.is_some())
             + usize::from(self.gnss.device.is_some())

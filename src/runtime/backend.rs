@@ -124,7 +124,8 @@ pub struct BackendStatus {
     pub corrections: AtomicU64,
 }
 
-/// Runs `backend` on the queue's inputs until `stop`, publishing each correction in `cell`.
+/// Runs `backend` on the queue's inputs until `stop` (set once no more inputs come), taking
+/// every input queued before it, publishing each correction in `cell`.
 /// Polls the queue every few milliseconds when it is empty (keyframes come a few times a
 /// second).
 pub fn run_backend(
@@ -133,20 +134,32 @@ pub fn run_backend(
     cell: Arc<MapOdomCell>,
     status: Arc<BackendStatus>,
     stop: Arc<AtomicBool>,
+    mut store: Option<super::map_store::MapStore>,
 ) -> Backend {
     loop {
+        // Read before draining: once set, nothing more comes, so what this drain takes is all.
+        let stopping = stop.load(Ordering::Acquire);
         let mut busy = false;
         while let Some(input) = queue.take() {
             busy = true;
+            // Already in the restored map (a replayed log restarted before its end).
+            if store.as_ref().is_some_and(|s| s.holds(&input)) {
+                continue;
+            }
             if let Some(c) = backend.handle(&input) {
                 cell.set(c);
                 status.corrections.fetch_add(1, Ordering::Relaxed);
+            }
+            // The map on disk: committed (synced) once this returns; a failure is counted and
+            // logged, the backend goes on in memory.
+            if let Some(s) = store.as_mut() {
+                s.save(&input);
             }
         }
         if busy && let Ok(mut c) = status.counters.lock() {
             *c = backend.counters().clone();
         }
-        if stop.load(Ordering::Relaxed) {
+        if stopping {
             return backend;
         }
         if !busy {

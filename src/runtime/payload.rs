@@ -76,6 +76,8 @@ pub mod kind {
     pub const REPLAY: u32 = 6;
     /// The live view's queue and messages (`runtime::view`): not a sensor.
     pub const VIEW: u32 = 7;
+    /// The recorder (`[record]`; docs/formats.md says what its counters mean).
+    pub const RECORDER: u32 = 8;
 }
 
 /// One driver's counters (all cumulative since start).
@@ -256,6 +258,7 @@ fn kind_name(k: u32) -> &'static str {
         kind::GNSS => "gnss",
         kind::REPLAY => "replay",
         kind::VIEW => "view",
+        kind::RECORDER => "recorder",
         _ => "none",
     }
 }
