@@ -136,7 +136,7 @@ def check_message(topic, m):
 def test_a_foxglove_client_sees_the_daemons_pose(sim):
     cfg = config(sim)
     consumer = subprocess.Popen(
-        [sys.executable, str(CONSUMER), "--config", str(cfg), "--count", "600", "--timeout-s", "60"],
+        [sys.executable, str(CONSUMER), "--config", str(cfg), "--count", "1000", "--timeout-s", "60"],
         stdout=subprocess.PIPE,
         text=True,
     )
