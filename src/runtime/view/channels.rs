@@ -207,7 +207,7 @@ impl Channels {
             &PoseInFrame {
                 timestamp: Some(ts),
                 frame_id: FRAME_G.into(),
-                pose: Some(pose.clone()),
+                pose: Some(pose),
             },
             stamp_ns(p.t_ns),
         );
@@ -323,7 +323,7 @@ impl Channels {
                 .iter()
                 .map(|k| {
                     let p = (t_map_odom * k).translation.vector;
-                    sphere([p.x, p.y, p.z], 0.3, blue.clone())
+                    sphere([p.x, p.y, p.z], 0.3, blue)
                 })
                 .collect(),
             ..SceneEntity::default()
@@ -333,7 +333,7 @@ impl Channels {
                 timestamp: Some(ts),
                 frame_id: FRAME_G.into(),
                 id: format!("target/{id}"),
-                spheres: vec![sphere(*p, 2.0 * r, orange.clone())],
+                spheres: vec![sphere(*p, 2.0 * r, orange)],
                 texts: vec![TextPrimitive {
                     pose: Some(Pose {
                         position: Some(Vector3 {

@@ -15,7 +15,9 @@ use crossbeam_queue::ArrayQueue;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
-/// What crosses from the estimator thread to the view thread.
+/// What crosses from the estimator thread to the view thread. The reports travel inline (the
+/// queue's slots are allocated once): boxing them would allocate on the estimator thread.
+#[allow(clippy::large_enum_variant)]
 pub enum Event {
     Pose(PosePayload),
     Health(HealthPayload),
