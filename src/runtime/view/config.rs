@@ -111,8 +111,10 @@ mod tests {
         for key in ["bind", "pose_rate_hz", "queue"] {
             assert!(text.contains(&format!("view.{key}")), "{key}: {text}");
         }
+        // A type error names the line (as for every section), here the port's.
         let err = Config::from_toml_str(&format!("{BASE}[view]\nport = 70000\n"), "t");
-        assert!(format!("{:#}", err.unwrap_err()).contains("port"));
+        let text = format!("{:#}", err.unwrap_err());
+        assert!(text.contains("t:6") && text.contains("u16"), "{text}");
         let ok = Config::from_toml_str(&format!("{BASE}[view]\nenabled = true\nport = 0\n"), "t");
         assert!(ok.unwrap().view.enabled);
     }
