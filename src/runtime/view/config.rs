@@ -114,7 +114,10 @@ mod tests {
         // A type error names the line and its text (as for every section), here the port's.
         let err = Config::from_toml_str(&format!("{BASE}[view]\nport = 70000\n"), "t");
         let text = format!("{:#}", err.unwrap_err());
-        assert!(text.contains("t:6") && text.contains("`port = 70000`"), "{text}");
+        assert!(
+            text.contains("t:6") && text.contains("`port = 70000`"),
+            "{text}"
+        );
         let ok = Config::from_toml_str(&format!("{BASE}[view]\nenabled = true\nport = 0\n"), "t");
         assert!(ok.unwrap().view.enabled);
     }
