@@ -67,6 +67,23 @@ fn survey() -> Survey {
     s
 }
 
+/// The frontend's start covariance: 5 cm, 0.02° tilt, 0.3° heading (δp in G, δθ in I).
+fn start_covariance() -> Matrix6<f64> {
+    Matrix6::from_diagonal(&Vector6::new(
+        0.05f64.powi(2),
+        0.05f64.powi(2),
+        0.05f64.powi(2),
+        0.02f64.to_radians().powi(2),
+        0.02f64.to_radians().powi(2),
+        0.3f64.to_radians().powi(2),
+    ))
+}
+
+/// Each keyframe's own share of its covariance (1 mm, 0.002°).
+fn own_covariance() -> Matrix6<f64> {
+    Matrix6::from_diagonal(&Vector6::new(1e-6, 1e-6, 1e-6, 1e-9, 1e-9, 1e-9))
+}
+
 /// The frontend's error: its start heading off by `yaw_err` (and 3 cm east), so every pose is
 /// turned about the start — what a gyrocompass error does to an odometry that is right otherwise.
 fn drive(yaw_err: f64, faults: Faults) -> Drive {
@@ -75,16 +92,7 @@ fn drive(yaw_err: f64, faults: Faults) -> Drive {
         Translation3::new(0.03, 0.0, 0.0),
         UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_err),
     );
-    // Start covariance: 5 cm, 0.3° heading, 0.02° tilt (δp in G, δθ in I).
-    let start_cov = Matrix6::from_diagonal(&Vector6::new(
-        0.05f64.powi(2),
-        0.05f64.powi(2),
-        0.05f64.powi(2),
-        0.02f64.to_radians().powi(2),
-        0.02f64.to_radians().powi(2),
-        0.3f64.to_radians().powi(2),
-    ));
-    let own = Matrix6::from_diagonal(&Vector6::new(1e-6, 1e-6, 1e-6, 1e-9, 1e-9, 1e-9));
+    let (start_cov, own) = (start_covariance(), own_covariance());
     let mut d = Drive {
         inputs: Vec::new(),
         truth: Vec::new(),
@@ -466,15 +474,7 @@ fn alike_drive(look_alike: bool, slide: bool) -> Drive {
     for k in (0..120).rev() {
         path.push((k as f64, std::f64::consts::PI));
     }
-    let own = Matrix6::from_diagonal(&Vector6::new(1e-6, 1e-6, 1e-6, 1e-9, 1e-9, 1e-9));
-    let start_cov = Matrix6::from_diagonal(&Vector6::new(
-        0.05f64.powi(2),
-        0.05f64.powi(2),
-        0.05f64.powi(2),
-        0.02f64.to_radians().powi(2),
-        0.02f64.to_radians().powi(2),
-        0.3f64.to_radians().powi(2),
-    ));
+    let (start_cov, own) = (start_covariance(), own_covariance());
     let mut d = Drive {
         inputs: Vec::new(),
         truth: Vec::new(),
