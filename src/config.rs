@@ -57,6 +57,9 @@ pub struct Config {
     /// `minenav run`'s recording of its sensor inputs.
     #[serde(default, skip_serializing)]
     pub record: crate::runtime::recorder::RecordConfig,
+    /// Mapping, or localizing on a saved map.
+    #[serde(default, skip_serializing)]
+    pub mode: crate::localize::ModeConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
@@ -1012,7 +1015,26 @@ impl Config {
                 message,
             });
         }
+        for (k, message) in self.mode.problems() {
+            out.push(Problem {
+                path: vec![Seg::Key("mode"), Seg::Key(k)],
+                message,
+            });
+        }
+        if self.mode.localizes() && !(self.enable.lidar && !self.lidars.is_empty()) {
+            out.push(Problem {
+                path: vec![Seg::Key("mode"), Seg::Key("kind")],
+                message: "\"localize\" tracks a saved LiDAR map: it needs a [[lidar]] and \
+                          enable.lidar"
+                    .into(),
+            });
+        }
         out
+    }
+
+    /// Whether the backend runs: enabled, and mapping (localizing adds nothing to the map).
+    pub fn runs_backend(&self) -> bool {
+        self.backend.enabled && !self.mode.localizes()
     }
 
     /// The daemon's cross-checks (issue 17): keys that parse but cannot work together.

@@ -80,6 +80,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         output: est_dir.clone(),
         disable: args.disable.clone(),
         quiet: false,
+        localize: None,
         view: Default::default(),
     })?;
     let replay_s = clock.elapsed().as_secs_f64();

@@ -17,6 +17,7 @@ pub mod graph_cmd;
 pub mod ins;
 pub mod install;
 pub mod lidar;
+pub mod localize;
 pub mod log;
 pub mod map;
 pub mod map_cmd;

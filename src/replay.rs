@@ -45,6 +45,10 @@ pub struct ReplayArgs {
     /// targets, loops, gnss.
     #[arg(long, value_delimiter = ',')]
     pub disable: Vec<String>,
+    /// Localize on the saved map in DIR (a replay's output directory or a daemon's state
+    /// directory) instead of mapping: `[mode] kind = "localize"`, `map = DIR`.
+    #[arg(long, value_name = "DIR")]
+    pub localize: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -73,6 +77,10 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let mut cfg = Config::load(&args.config)?;
     for part in &args.disable {
         cfg.enable.disable(part)?;
+    }
+    if let Some(dir) = &args.localize {
+        cfg.mode.kind = crate::localize::ModeKind::Localize;
+        cfg.mode.map = Some(dir.clone());
     }
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
@@ -126,8 +134,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         }));
     }
     let mut backend = cfg
-        .backend
-        .enabled
+        .runs_backend()
         .then(|| crate::runtime::backend::backend_of(&cfg))
         .transpose()?;
     let mut keyframes_frontend: Vec<(i64, nalgebra::Isometry3<f64>)> = Vec::new();

@@ -67,6 +67,7 @@ fn lidar_frontend_on_the_short_corridor() {
         output: dir.path().join("threads"),
         disable: vec![],
         quiet: true,
+        localize: None,
         view: Default::default(),
     })
     .unwrap();

@@ -86,7 +86,7 @@ fn run_loop(record_view: Option<&std::path::Path>) {
     let wiring = Wiring::new(Arc::new(AtomicBool::new(false)));
     let (imu_tx, _, imu) = wiring.link("imu", kind::IMU, 0);
     let (wheel_tx, _, wheel) = wiring.link("wheel", kind::WHEEL, 0);
-    let mut looper = EstimatorLoop::new(
+    let looper = EstimatorLoop::new(
         Estimator::new(&cfg).unwrap(),
         frame,
         imu,

@@ -15,7 +15,9 @@
 //! same path as the first sweep (`Eskf::start_map`: the map states and their correlations
 //! reset). Points the map does not explain wait for confirmation ([`Confirmer`]).
 
+use super::map_lock::{LockChange, LockCounters, MapLock};
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
+use crate::localize::ModeConfig;
 use crate::config::Config;
 use crate::filter::{Eskf, UpdateOutcome};
 use crate::ins::NavState;
@@ -28,7 +30,7 @@ use crate::sensors::{LidarScan, TimeNs};
 use crate::targets::start::{Sighting, SightingAccumulator};
 use crate::targets::{DetectorConfig, DetectorRejections, detect};
 use anyhow::Result;
-use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -81,6 +83,9 @@ pub enum Refusal {
     Correction,
     /// Singular equations or a non-finite result.
     Numerical,
+    /// Localizing: the saved map explained less than `[mode] min_match_fraction` of the
+    /// sweep's points (the roadway changed there).
+    MapMismatch,
 }
 
 /// Refused sweeps counted by [`Refusal`].
@@ -90,6 +95,7 @@ pub struct Refusals {
     pub innovation: u64,
     pub correction: u64,
     pub numerical: u64,
+    pub map_mismatch: u64,
 }
 
 impl Refusals {
@@ -99,11 +105,12 @@ impl Refusals {
             Refusal::Innovation => &mut self.innovation,
             Refusal::Correction => &mut self.correction,
             Refusal::Numerical => &mut self.numerical,
+            Refusal::MapMismatch => &mut self.map_mismatch,
         } += 1;
     }
 
     pub fn total(&self) -> u64 {
-        self.too_few_planes + self.innovation + self.correction + self.numerical
+        self.too_few_planes + self.innovation + self.correction + self.numerical + self.map_mismatch
     }
 }
 
@@ -287,6 +294,9 @@ pub struct LidarOdometry {
     snapshot: Option<Box<SweepSnapshot>>,
     counters: LidarCounters,
     started: Option<TimeNs>,
+    /// Localizing: the map is a saved one, frozen (never inserted into, evicted or re-seeded),
+    /// the lock to it, and its placement variances in G (rotation rad², translation m²).
+    lock: Option<(MapLock, f64, f64)>,
 }
 
 impl LidarOdometry {
@@ -339,6 +349,7 @@ impl LidarOdometry {
             snapshot: None,
             counters: LidarCounters::default(),
             started: None,
+            lock: None,
             cfg: odo,
         })
     }
@@ -346,6 +357,29 @@ impl LidarOdometry {
     /// The local map (points in the map's frame).
     pub fn map(&self) -> &VoxelMap {
         &self.map
+    }
+
+    /// Localizes on a saved map from now on: its points (in G) make the map, frozen.
+    pub fn localize_on(&mut self, points: &[Vector3<f64>], mode: &ModeConfig) {
+        self.map.clear();
+        for p in points {
+            self.map.insert(p);
+        }
+        self.lock = Some((
+            MapLock::new(mode),
+            mode.map_sigma_deg.to_radians().powi(2),
+            mode.map_sigma_m.powi(2),
+        ));
+    }
+
+    /// Localizing: whether the saved map holds the vehicle at `t`.
+    pub fn map_locked(&self, t: TimeNs) -> Option<bool> {
+        self.lock.as_ref().map(|(l, ..)| l.locked_at(t))
+    }
+
+    /// Localizing: the lock's counters.
+    pub fn lock_counters(&self) -> Option<&LockCounters> {
+        self.lock.as_ref().map(|(l, ..)| &l.counters)
     }
 
     pub fn counters(&self) -> &LidarCounters {
@@ -566,6 +600,11 @@ impl LidarOdometry {
             points: points.len(),
             ..RegistrationStats::default()
         };
+        if let Some((_, rot, trans)) = self.lock
+            && !f.map_fixed()
+        {
+            f.fix_map(rot, trans);
+        }
         let outcome = if self.map.is_empty() {
             f.start_map();
             self.map_started = Some(t_end);
@@ -587,7 +626,8 @@ impl LidarOdometry {
                     .max(self.map_started)
                     .or(self.started)
                     .unwrap_or(t_end);
-                if (t_end - since) as f64 * 1e-9 >= self.cfg.reseed_after_s {
+                // A saved map is never replaced: the filter goes on on INS and wheels.
+                if self.lock.is_none() && (t_end - since) as f64 * 1e-9 >= self.cfg.reseed_after_s {
                     self.map.clear();
                     self.confirm.clear();
                     f.start_map();
@@ -606,7 +646,7 @@ impl LidarOdometry {
         };
         timing.register = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
-        if outcome.inserts() {
+        if outcome.inserts() && self.lock.is_none() {
             // Into the map's frame (not G): the map stays one rigid body whose error the
             // filter estimates. A registered sweep's points the map did not explain wait for
             // confirmation (dust, moving bodies); a new map takes the whole sweep.
@@ -643,7 +683,8 @@ impl LidarOdometry {
         if degenerate {
             self.counters.sweeps_degenerate += 1;
         }
-        let keyframe = outcome.inserts() && self.keyframe(f, t_end, &points);
+        self.track_lock(t_end, outcome, &stats);
+        let keyframe = outcome.inserts() && self.lock.is_none() && self.keyframe(f, t_end, &points);
         if self.collect || self.snapshot_budget.is_some() {
             let report = ScanReport {
                 t: t_end as f64 * 1e-9,
@@ -702,6 +743,12 @@ impl LidarOdometry {
         let result = f.update(&mut model, max_iter, None);
         *stats = model.stats;
         let rows = stats.matched.max(1) as f64;
+        if let Some((lock, ..)) = &self.lock
+            && (stats.matched as f64) < lock.min_match_fraction * stats.points as f64
+        {
+            f.restore(x0, p0);
+            return SweepOutcome::Refused(Refusal::MapMismatch);
+        }
         match result {
             UpdateOutcome::Accepted { chi2, .. } => {
                 stats.nis_per_row = chi2 / rows;
@@ -730,6 +777,31 @@ impl LidarOdometry {
                 SweepOutcome::Refused(Refusal::TooFewPlanes)
             }
             UpdateOutcome::Failed => SweepOutcome::Refused(Refusal::Numerical),
+        }
+    }
+
+    /// Localizing: the sweep's part in the lock, and a log line when the lock changes.
+    fn track_lock(&mut self, t: TimeNs, outcome: SweepOutcome, stats: &RegistrationStats) {
+        let Some((lock, ..)) = &mut self.lock else {
+            return;
+        };
+        if outcome == SweepOutcome::Refused(Refusal::MapMismatch) {
+            lock.mismatch();
+        }
+        let fraction = (stats.points > 0).then(|| stats.matched as f64 / stats.points as f64);
+        match lock.sweep(t, outcome == SweepOutcome::Updated, fraction) {
+            LockChange::Locked => tracing::info!(
+                "localizing: locked to the saved map at t = {:.1} s ({:.0} % of the sweep on it)",
+                t as f64 * 1e-9,
+                100.0 * fraction.unwrap_or(0.0)
+            ),
+            LockChange::Unlocked => tracing::warn!(
+                "localizing: the saved map does not match here (t = {:.1} s, {:.0} % of the \
+                 sweep on it): unlocked, on INS and wheels until it matches again",
+                t as f64 * 1e-9,
+                100.0 * fraction.unwrap_or(0.0)
+            ),
+            LockChange::None => {}
         }
     }
 

@@ -19,6 +19,7 @@
 
 mod alignment;
 pub mod lidar;
+pub mod map_lock;
 mod wheel;
 
 use crate::backend::{BackendInput, GnssObservation};
@@ -59,6 +60,8 @@ pub mod status {
     pub const NOT_STILL: u32 = 1 << 5;
     /// Navigating from a state saved before a restart, not from an alignment.
     pub const RESUMED: u32 = 1 << 6;
+    /// Localizing: the saved map holds the vehicle (`estimator::map_lock`).
+    pub const MAP_LOCKED: u32 = 1 << 7;
 }
 
 /// What the estimator says about each IMU instant.
@@ -79,7 +82,7 @@ pub struct PoseEstimate {
 }
 
 /// Counted events (written to the replay's summary; later published as health).
-#[derive(Clone, Debug, Default, Serialize, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
 pub struct Counters {
     pub imu_samples: u64,
     pub imu_non_finite: u64,
@@ -117,6 +120,9 @@ pub struct Counters {
     pub target_rejections: crate::targets::DetectorRejections,
     /// The LiDAR frontend's own counters.
     pub lidar: lidar::LidarCounters,
+    /// Localizing: the lock to the saved map.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub localize: Option<map_lock::LockCounters>,
 }
 
 /// Where the start position came from (replay's summary.json).
@@ -212,9 +218,22 @@ impl Estimator {
         let window = (cfg.filter.zupt_window_s * cfg.imu.rate_hz)
             .round()
             .max(2.0) as usize;
-        let lidar = (cfg.enable.lidar && !cfg.lidars.is_empty())
+        let mut lidar = (cfg.enable.lidar && !cfg.lidars.is_empty())
             .then(|| LidarOdometry::new(cfg))
             .transpose()?;
+        if cfg.mode.localizes() {
+            let Some(l) = &mut lidar else {
+                anyhow::bail!("[mode] kind = \"localize\" needs a [[lidar]] and enable.lidar");
+            };
+            let dir = crate::localize::map_source(cfg)?;
+            let points = crate::localize::saved_map_points(&dir, cfg)?;
+            tracing::info!(
+                "localizing on the saved map {} ({} points)",
+                dir.display(),
+                points.len()
+            );
+            l.localize_on(&points, &cfg.mode);
+        }
         Ok(Self {
             gate: WheelGate::new(cfg)?,
             frame,
@@ -313,6 +332,7 @@ impl Estimator {
         }
         if let Some(l) = &self.lidar {
             c.lidar = l.counters().clone();
+            c.localize = l.lock_counters().cloned();
         }
         c
     }
@@ -338,7 +358,11 @@ impl Estimator {
     /// them, when targets are on), and while navigating the tags heard and the GNSS fixes. The
     /// sink runs on the estimator's thread and must not block.
     pub fn set_backend_sink(&mut self, sink: Box<dyn FnMut(BackendInput) + Send>) {
-        let targets = self.cfg.enable.targets && self.cfg.backend.enabled;
+        // Localizing adds nothing to the map: no keyframes, no backend inputs.
+        if self.cfg.mode.localizes() {
+            return;
+        }
+        let targets = self.cfg.enable.targets && self.cfg.runs_backend();
         if let Some(l) = &mut self.lidar {
             l.want_keyframes(true);
             if targets {
@@ -477,6 +501,14 @@ impl Estimator {
         }
         if self.resumed {
             bits |= status::RESUMED;
+        }
+        if self
+            .lidar
+            .as_ref()
+            .and_then(|l| l.map_locked(n.at.t))
+            .unwrap_or(false)
+        {
+            bits |= status::MAP_LOCKED;
         }
         Some(estimate_of(&n.filter, &n.at, bits))
     }

@@ -236,6 +236,8 @@ pub struct Eskf {
     /// Where the local map was started and the covariance of its offset in G then, (δφ, δρ)
     /// about that point (see `start_map`).
     map_start: Option<(Vector3<f64>, Matrix6<f64>)>,
+    /// The map is a saved one, fixed in G (`fix_map`): it does not drift.
+    map_fixed: bool,
 }
 
 impl Eskf {
@@ -248,6 +250,7 @@ impl Eskf {
             last_good: (x, p),
             resets: 0,
             map_start: None,
+            map_fixed: false,
         }
     }
 
@@ -426,6 +429,36 @@ impl Eskf {
             self.p[(idx::MT + k, idx::MT + k)] = trans;
         }
         self.last_good = (self.x, self.p);
+    }
+
+    /// Tracks against a saved map, fixed in G (localization): the map is not built from this
+    /// pose, so no start offset is carried ([`Self::start_map`]'s); its states start at zero
+    /// with the saved map's own placement variances (`rot_var` rad², `trans_var` m²) and do
+    /// not drift as the vehicle drives (a frozen map is not renewed).
+    pub fn fix_map(&mut self, rot_var: f64, trans_var: f64) {
+        self.x.map = MapFrame {
+            anchor: self.x.nav.p,
+            ..Default::default()
+        };
+        self.map_start = None;
+        let zero = SMatrix::<f64, 6, N>::zeros();
+        self.p.fixed_rows_mut::<6>(idx::MR).copy_from(&zero);
+        self.p
+            .fixed_columns_mut::<6>(idx::MR)
+            .copy_from(&zero.transpose());
+        for k in 0..3 {
+            self.p[(idx::MR + k, idx::MR + k)] = rot_var;
+            self.p[(idx::MT + k, idx::MT + k)] = trans_var;
+        }
+        self.noise.map_rotation_rw = 0.0;
+        self.noise.map_translation_rw = 0.0;
+        self.map_fixed = true;
+        self.last_good = (self.x, self.p);
+    }
+
+    /// Whether [`Self::fix_map`] holds.
+    pub fn map_fixed(&self) -> bool {
+        self.map_fixed
     }
 
     /// Covariance of the pose (δp in G, δθ in I) in G: the filter's, relative to the local

@@ -232,7 +232,7 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     // stops only once the estimator thread has ended (its own flag), after taking every input
     // left in the queue: a SIGTERM loses no keyframe.
     let backend_stop = Arc::new(AtomicBool::new(false));
-    let backend_thread = if cfg.backend.enabled {
+    let backend_thread = if cfg.runs_backend() {
         let mut b = backend::backend_of(cfg)?;
         // The map in the state directory: restored when the navigation resumes, appended to.
         let store = state_path.as_ref().and_then(|p| {

@@ -232,6 +232,7 @@ pub fn status_names(bits: u32) -> Vec<&'static str> {
         (s::MAP_CORRECTED, "MAP_CORRECTED"),
         (s::RESUMED, "RESUMED"),
         (s::NOT_STILL, "NOT_STILL"),
+        (s::MAP_LOCKED, "MAP_LOCKED"),
         (s::IMU_OK, "IMU_OK"),
         (s::WHEEL_OK, "WHEEL_OK"),
         (s::LIDAR_OK, "LIDAR_OK"),

@@ -27,6 +27,10 @@ pub mod status {
     pub const RESUMED: u32 = 1 << 5;
     /// Aligning, but the vehicle moves (IMU or wheels): the alignment waits for standstill.
     pub const NOT_STILL: u32 = 1 << 6;
+    /// Localizing on a saved map (`[mode] kind = "localize"`): the map holds the vehicle; the
+    /// pose is in the saved map's frame. Clear while the map does not match (a changed
+    /// roadway): the pose is then the INS and wheels' since the last lock.
+    pub const MAP_LOCKED: u32 = 1 << 7;
     /// Sensor delivered data recently (within its staleness limit).
     pub const IMU_OK: u32 = 1 << 8;
     pub const WHEEL_OK: u32 = 1 << 9;
@@ -127,6 +131,9 @@ impl PublishedPose {
         }
         if e.status & est::RESUMED != 0 {
             status |= status::RESUMED;
+        }
+        if e.status & est::MAP_LOCKED != 0 {
+            status |= status::MAP_LOCKED;
         }
         Self {
             t: e.t,

@@ -82,6 +82,9 @@ pub fn status_text(
     if bits & st::RESUMED != 0 {
         s.push_str(" (resumed from the saved state)");
     }
+    if bits & st::MAP_LOCKED != 0 {
+        s.push_str(", locked to the saved map");
+    }
     if bits & st::DEGRADED != 0 {
         s.push_str(", degraded (see `minenav status`)");
     }

@@ -28,6 +28,7 @@ pub fn replay(dir: &Path, name: &str, disable: &[&str]) -> Trajectory {
         output: out.clone(),
         disable: disable.iter().map(|s| s.to_string()).collect(),
         quiet: true,
+        localize: None,
         view: Default::default(),
     })
     .expect("replay runs");
