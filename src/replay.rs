@@ -82,6 +82,10 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         cfg.mode.kind = crate::localize::ModeKind::Localize;
         cfg.mode.map = Some(dir.clone());
     }
+    if cfg.mode.localizes() {
+        // The saved map is not changed, so there is no map to write.
+        cfg.map.formats.clear();
+    }
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     let reader = LogReader::open(&args.log)?;
@@ -421,6 +425,17 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         counters.lidar.sweeps_degenerate,
         counters.filter_resets
     );
+    if let Some(l) = &counters.localize {
+        eprintln!(
+            "replay: localized on the saved map: {} sweeps locked, {} not matching it; lost {} times, regained {}; map explained {:.0} % of a sweep on average (least {:.0} %)",
+            l.sweeps_locked,
+            l.sweeps_mismatch,
+            l.unlocks,
+            l.relocks,
+            100.0 * l.match_fraction_mean,
+            100.0 * l.match_fraction_min
+        );
+    }
     if let Some(m) = &map.summary {
         eprintln!(
             "replay: map {} points from {} keyframes ({:.2} s to build) → {}",

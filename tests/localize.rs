@@ -1,0 +1,162 @@
+//! Localization on a saved map (`[mode] kind = "localize"`, `minenav replay --localize`): the
+//! short corridor is mapped, then driven again the other way round — from the side roadway,
+//! slower, the start position from the target there — on the saved map, frozen. The pose is
+//! `MAP_LOCKED` from the first sweeps and on the truth; the map is not grown. The same second
+//! drive through 20 m of relined roadway (new walls inside both ribs, a lowered roof) loses the
+//! lock there, says so, goes on on INS and wheels, and locks again past it.
+
+mod common;
+
+use minenav::replay::{ReplayArgs, run};
+use minenav::sim::{Scenario, SimOptions, simulate};
+use std::path::Path;
+
+const SECOND_DRIVE: &str = r#"waypoints = [[40.0, 18.0, 0.0], [40.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+speed_mps = 2.0"#;
+
+/// 20 m of the main roadway relined: walls 0.5-1.5 m inside both ribs, the roof lowered.
+const RELINED: &str = r#"
+[[network.clutter.boxes]]
+base_centre = [20.0, 2.0, 0.0]
+size_m = [20.0, 1.0, 4.5]
+[[network.clutter.boxes]]
+base_centre = [20.0, -2.0, 0.0]
+size_m = [20.0, 1.0, 4.5]
+[[network.clutter.boxes]]
+base_centre = [20.0, 0.0, 3.0]
+size_m = [20.0, 5.0, 1.5]
+"#;
+
+fn short_corridor_text() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenarios/short-corridor.toml"
+    ))
+    .expect("scenario file")
+}
+
+/// The short corridor driven from the side roadway back to the start, 2 m/s, its own noise.
+fn second_drive(seed: u64, extra: &str) -> Scenario {
+    let text = short_corridor_text()
+        .replace("seed = 7", &format!("seed = {seed}"))
+        .replace(
+            "waypoints = [[0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [40.0, 21.5, 0.0]]\nspeed_mps = 3.0",
+            SECOND_DRIVE,
+        )
+        + extra;
+    assert!(text.contains(SECOND_DRIVE), "the route was replaced");
+    Scenario::from_toml(&text, "second-drive").expect("valid scenario")
+}
+
+fn sim(scenario: &Scenario, dir: &Path) {
+    simulate(
+        scenario,
+        dir,
+        &SimOptions {
+            no_lidar: false,
+            progress: false,
+        },
+    )
+    .expect("simulation runs");
+}
+
+/// Replays `dir`'s log into `dir/name`, localizing on `map` when given; the start position
+/// from the targets (not the simulator's true start).
+fn replay(dir: &Path, name: &str, map: Option<&Path>) -> serde_json::Value {
+    let config = dir.join("config.toml");
+    let text = std::fs::read_to_string(&config).expect("config");
+    let text = text.replace(
+        "position_source = \"configured\"",
+        "position_source = \"target\"",
+    );
+    let config = dir.join("config-target.toml");
+    std::fs::write(&config, text).expect("write config");
+    run(&ReplayArgs {
+        log: dir.join("sensors.mcap"),
+        config,
+        output: dir.join(name),
+        disable: vec![],
+        quiet: true,
+        localize: map.map(Path::to_path_buf),
+        view: Default::default(),
+    })
+    .expect("replay runs");
+    common::summary(dir, name)
+}
+
+fn ape_max(dir: &Path, name: &str) -> f64 {
+    let est = minenav::eval::read_tum(dir.join(name).join("trajectory.tum")).expect("trajectory");
+    common::eval(&common::truth(dir), &est).ape_stats.max
+}
+
+/// Published statuses (`published.tum` has none): the degeneracy log's outcomes per sweep.
+fn outcomes(dir: &Path, name: &str) -> Vec<(f64, String, f64)> {
+    std::fs::read_to_string(dir.join(name).join("degeneracy.jsonl"))
+        .expect("degeneracy log")
+        .lines()
+        .map(|l| {
+            let r: serde_json::Value = serde_json::from_str(l).expect("json line");
+            let points = r["points"].as_f64().unwrap_or(0.0).max(1.0);
+            (
+                r["t"].as_f64().expect("t"),
+                r["outcome"].as_str().unwrap_or("").to_string(),
+                r["matched"].as_f64().unwrap_or(0.0) / points,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let first = tmp.path().join("first");
+    sim(&Scenario::load("short-corridor").expect("builtin"), &first);
+    replay(&first, "out", None);
+    let saved = first.join("out");
+    let saved_map = std::fs::metadata(saved.join("map.json")).expect("map saved");
+
+    // The second drive, the roadway as mapped.
+    let second = tmp.path().join("second");
+    sim(&second_drive(8, ""), &second);
+    let s = replay(&second, "loc", Some(&saved));
+    let l = &s["counters"]["localize"];
+    eprintln!("same roadway: {l}");
+    assert_eq!(s["start_position"]["source"], "target", "{}", s["start_position"]);
+    assert_eq!(l["unlocks"], 0, "{l}");
+    assert_eq!(l["sweeps_mismatch"], 0, "{l}");
+    // Locked with the first sweep after the alignment (the static period is 10 s).
+    let first_lock = l["first_lock_s"].as_f64().expect("locked");
+    let t0 = outcomes(&second, "loc")[0].0;
+    assert!(first_lock - t0 < 0.5, "locked {:.2} s after the first sweep", first_lock - t0);
+    let ape = ape_max(&second, "loc");
+    assert!(ape < 0.03, "APE max {ape:.4} m on the saved map");
+    // Nothing added: no keyframe, no map written, the saved map untouched.
+    assert_eq!(s["map"]["keyframes"], 0);
+    assert!(!second.join("loc/map.pcd").exists());
+    let after = std::fs::metadata(saved.join("map.json")).expect("map still there");
+    assert_eq!(saved_map.modified().ok(), after.modified().ok());
+
+    // The same drive through 20 m of relined roadway.
+    let changed = tmp.path().join("changed");
+    sim(&second_drive(9, RELINED), &changed);
+    let s = replay(&changed, "loc", Some(&saved));
+    let l = &s["counters"]["localize"];
+    eprintln!("relined roadway: {l}");
+    assert!(l["sweeps_mismatch"].as_u64().unwrap() >= 5, "{l}");
+    assert_eq!(s["counters"]["lidar"]["refused"]["map_mismatch"], l["sweeps_mismatch"]);
+    assert_eq!((&l["unlocks"], &l["relocks"]), (&1.into(), &1.into()), "{l}");
+    // The refusals lie inside the relined stretch (x 10..30 m, driven towards -x at 2 m/s:
+    // after the first 18 m of route and the static period), and sweeps past it lock again.
+    let out = outcomes(&changed, "loc");
+    let refused: Vec<f64> = out
+        .iter()
+        .filter(|o| o.1 == "refused")
+        .map(|o| o.0)
+        .collect();
+    let last_refused = refused.iter().cloned().fold(f64::MIN, f64::max);
+    let updated_after = out.iter().filter(|o| o.0 > last_refused && o.1 == "updated").count();
+    assert!(updated_after >= 20, "{updated_after} sweeps updated after the relined stretch");
+    // On INS and wheels through it, locked again past it: the pose stays on the truth.
+    let ape = ape_max(&changed, "loc");
+    assert!(ape < 0.05, "APE max {ape:.4} m through the relined roadway");
+}
