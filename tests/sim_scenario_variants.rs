@@ -212,3 +212,30 @@ fn variants_say_what_they_are_about() {
         slip.extra_rev
     );
 }
+
+/// The second drives (issue 18, localization) keep roadway-500m's world and change the route,
+/// its speed and the seed; the relined one adds its three boxes after the base's one.
+#[test]
+fn the_second_drives_change_only_route_seed_and_the_relined_boxes() {
+    let base = builtin("roadway-500m");
+    for (name, boxes) in [
+        ("roadway-500m-second-drive", 0),
+        ("roadway-500m-second-drive-relined", 3),
+    ] {
+        let (text, scenario) = variant(name);
+        let got = differing(base, &text);
+        let foreign: Vec<_> = got
+            .iter()
+            .filter(|k| {
+                !(k.starts_with("route.waypoints")
+                    || *k == "route.speed_mps"
+                    || *k == "seed"
+                    || *k == "description"
+                    || (1..=boxes).any(|i| k.starts_with(&format!("network.clutter.boxes[{i}]"))))
+            })
+            .collect();
+        assert!(foreign.is_empty(), "{name}: {foreign:?}");
+        assert_eq!(scenario.spec.network.clutter.boxes.len(), 1 + boxes, "{name}");
+        assert!(got.iter().any(|k| k == "route.speed_mps"), "{name}");
+    }
+}
