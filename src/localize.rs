@@ -117,7 +117,9 @@ pub fn saved_map_points(dir: &Path, cfg: &Config) -> Result<Vec<Vector3<f64>>> {
         let r = MapInputs::load(dir)?;
         let (o, c) = (r.inputs.origin, cfg.origin_geodetic());
         ensure!(
-            (o.lat - c.lat).abs() < 1e-9 && (o.lon - c.lon).abs() < 1e-9 && (o.h - c.h).abs() < 1e-3,
+            (o.lat - c.lat).abs() < 1e-9
+                && (o.lon - c.lon).abs() < 1e-9
+                && (o.h - c.h).abs() < 1e-3,
             "{}: the saved map is in the frame of another [origin] than the config's",
             dir.display()
         );
@@ -130,6 +132,10 @@ pub fn saved_map_points(dir: &Path, cfg: &Config) -> Result<Vec<Vector3<f64>>> {
         .iter()
         .map(|q| Vector3::new(q.p[0] as f64, q.p[1] as f64, q.p[2] as f64))
         .collect();
-    ensure!(!points.is_empty(), "{}: the saved map has no point", dir.display());
+    ensure!(
+        !points.is_empty(),
+        "{}: the saved map has no point",
+        dir.display()
+    );
     Ok(points)
 }

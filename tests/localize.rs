@@ -3,7 +3,8 @@
 //! slower, the start position from the target there — on the saved map, frozen. The pose is
 //! `MAP_LOCKED` from the first sweeps and on the truth; the map is not grown. The same second
 //! drive through 20 m of relined roadway (new walls inside both ribs, a lowered roof) loses the
-//! lock there, says so, goes on on INS and wheels, and locks again past it.
+//! lock there, says so, goes on on INS and wheels, and locks again past it. The saved map may
+//! be a daemon's state directory (its backend inputs) as well as a replay's output.
 
 mod common;
 
@@ -121,13 +122,21 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     let s = replay(&second, "loc", Some(&saved));
     let l = &s["counters"]["localize"];
     eprintln!("same roadway: {l}");
-    assert_eq!(s["start_position"]["source"], "target", "{}", s["start_position"]);
+    assert_eq!(
+        s["start_position"]["source"], "target",
+        "{}",
+        s["start_position"]
+    );
     assert_eq!(l["unlocks"], 0, "{l}");
     assert_eq!(l["sweeps_mismatch"], 0, "{l}");
     // Locked with the first sweep after the alignment (the static period is 10 s).
     let first_lock = l["first_lock_s"].as_f64().expect("locked");
     let t0 = outcomes(&second, "loc")[0].0;
-    assert!(first_lock - t0 < 0.5, "locked {:.2} s after the first sweep", first_lock - t0);
+    assert!(
+        first_lock - t0 < 0.5,
+        "locked {:.2} s after the first sweep",
+        first_lock - t0
+    );
     let ape = ape_max(&second, "loc");
     assert!(ape < 0.03, "APE max {ape:.4} m on the saved map");
     // Nothing added: no keyframe, no map written, the saved map untouched.
@@ -136,6 +145,32 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     let after = std::fs::metadata(saved.join("map.json")).expect("map still there");
     assert_eq!(saved_map.modified().ok(), after.modified().ok());
 
+    // The same map saved the daemon's way: the first drive's backend inputs in a state
+    // directory's map store.
+    let state = tmp.path().join("state");
+    let (cfg, inputs) = common::backend_inputs(&first);
+    let o = &cfg.origin;
+    let origin = [o.latitude_deg, o.longitude_deg, o.height_m];
+    let (mut store, ..) =
+        minenav::runtime::map_store::MapStore::open(&state.join("map"), origin).expect("store");
+    for i in &inputs {
+        store.append(i).expect("append");
+    }
+    drop(store);
+    let s = replay(&second, "loc-state", Some(&state));
+    let l = &s["counters"]["localize"];
+    eprintln!("from a state directory: {l}");
+    assert_eq!(
+        (&l["unlocks"], &l["sweeps_mismatch"]),
+        (&0.into(), &0.into()),
+        "{l}"
+    );
+    let ape = ape_max(&second, "loc-state");
+    assert!(
+        ape < 0.03,
+        "APE max {ape:.4} m on the state directory's map"
+    );
+
     // The same drive through 20 m of relined roadway.
     let changed = tmp.path().join("changed");
     sim(&second_drive(9, RELINED), &changed);
@@ -143,8 +178,15 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     let l = &s["counters"]["localize"];
     eprintln!("relined roadway: {l}");
     assert!(l["sweeps_mismatch"].as_u64().unwrap() >= 5, "{l}");
-    assert_eq!(s["counters"]["lidar"]["refused"]["map_mismatch"], l["sweeps_mismatch"]);
-    assert_eq!((&l["unlocks"], &l["relocks"]), (&1.into(), &1.into()), "{l}");
+    assert_eq!(
+        s["counters"]["lidar"]["refused"]["map_mismatch"],
+        l["sweeps_mismatch"]
+    );
+    assert_eq!(
+        (&l["unlocks"], &l["relocks"]),
+        (&1.into(), &1.into()),
+        "{l}"
+    );
     // The refusals lie inside the relined stretch (x 10..30 m, driven towards -x at 2 m/s:
     // after the first 18 m of route and the static period), and sweeps past it lock again.
     let out = outcomes(&changed, "loc");
@@ -154,8 +196,14 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
         .map(|o| o.0)
         .collect();
     let last_refused = refused.iter().cloned().fold(f64::MIN, f64::max);
-    let updated_after = out.iter().filter(|o| o.0 > last_refused && o.1 == "updated").count();
-    assert!(updated_after >= 20, "{updated_after} sweeps updated after the relined stretch");
+    let updated_after = out
+        .iter()
+        .filter(|o| o.0 > last_refused && o.1 == "updated")
+        .count();
+    assert!(
+        updated_after >= 20,
+        "{updated_after} sweeps updated after the relined stretch"
+    );
     // On INS and wheels through it, locked again past it: the pose stays on the truth.
     let ape = ape_max(&changed, "loc");
     assert!(ape < 0.05, "APE max {ape:.4} m through the relined roadway");

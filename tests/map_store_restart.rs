@@ -7,9 +7,10 @@
 //! And the daemon itself: `minenav run --replay` killed with SIGKILL at random moments,
 //! restarted on the rest of the drive, resumes with every keyframe it had committed.
 
+mod common;
+
 use minenav::backend::{Backend, BackendInput};
 use minenav::config::Config;
-use minenav::estimator::Estimator;
 use minenav::runtime::backend::{MapOdomCell, backend_of};
 use minenav::runtime::map_store::{MapStore, restore};
 use minenav::runtime::payload::PosePayload;
@@ -18,7 +19,6 @@ use minenav::runtime::publisher::{node_builder, open_pose_subscriber};
 use rand::{RngExt, SeedableRng};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_minenav");
@@ -49,28 +49,7 @@ fn lidar_sim(dir: &Path) -> std::path::PathBuf {
 
 /// The backend's inputs of [`lidar_sim`].
 fn inputs(dir: &Path) -> (Config, Vec<BackendInput>) {
-    let sim = lidar_sim(dir);
-    let cfg = Config::load(&sim.join("config.toml")).unwrap();
-    let mut est = Estimator::new(&cfg).unwrap();
-    let got = Arc::new(Mutex::new(Vec::new()));
-    let sink = Arc::clone(&got);
-    est.set_backend_sink(Box::new(move |i| sink.lock().unwrap().push(i)));
-    let reader = minenav::log::LogReader::open(&sim.join("sensors.mcap")).unwrap();
-    let mut merge = minenav::merge::ReorderBuffer::with_capacity(1 << 16);
-    for m in reader.messages().unwrap() {
-        let m = m.unwrap().measurement;
-        if let Some(e) = merge.push(m) {
-            est.handle(&e, &mut |_| {});
-        }
-        while let Some(x) = merge.pop_until(merge.newest().saturating_sub(500_000_000)) {
-            est.handle(&x, &mut |_| {});
-        }
-    }
-    while let Some(x) = merge.pop_any() {
-        est.handle(&x, &mut |_| {});
-    }
-    let v = std::mem::take(&mut *got.lock().unwrap());
-    (cfg, v)
+    common::backend_inputs(&lidar_sim(dir))
 }
 
 fn poses(b: &Backend) -> Vec<String> {

@@ -235,7 +235,11 @@ fn the_second_drives_change_only_route_seed_and_the_relined_boxes() {
             })
             .collect();
         assert!(foreign.is_empty(), "{name}: {foreign:?}");
-        assert_eq!(scenario.spec.network.clutter.boxes.len(), 1 + boxes, "{name}");
+        assert_eq!(
+            scenario.spec.network.clutter.boxes.len(),
+            1 + boxes,
+            "{name}"
+        );
         assert!(got.iter().any(|k| k == "route.speed_mps"), "{name}");
     }
 }

@@ -17,7 +17,6 @@
 
 use super::map_lock::{LockChange, LockCounters, MapLock};
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
-use crate::localize::ModeConfig;
 use crate::config::Config;
 use crate::filter::{Eskf, UpdateOutcome};
 use crate::ins::NavState;
@@ -25,6 +24,7 @@ use crate::lidar::{
     Confirmer, Degeneracy, MIN_MATCHED, OdometryConfig, Plane, PointRejections, PointToPlane,
     PoseHistory, Preprocessor, RegistrationStats, SweepPoint, VoxelMap,
 };
+use crate::localize::ModeConfig;
 use crate::math::so3;
 use crate::sensors::{LidarScan, TimeNs};
 use crate::targets::start::{Sighting, SightingAccumulator};

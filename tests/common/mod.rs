@@ -59,3 +59,32 @@ pub fn measurements(dir: &Path) -> Vec<minenav::sensors::Measurement> {
     all.sort_by_key(|m| m.time());
     all
 }
+
+/// The backend's inputs (keyframes, tags, fixes) of `dir/sensors.mcap` under
+/// `dir/config.toml`, in the order the estimator hands them on.
+pub fn backend_inputs(
+    dir: &Path,
+) -> (minenav::config::Config, Vec<minenav::backend::BackendInput>) {
+    use std::sync::{Arc, Mutex};
+    let cfg = minenav::config::Config::load(&dir.join("config.toml")).expect("config");
+    let mut est = minenav::estimator::Estimator::new(&cfg).expect("estimator");
+    let got = Arc::new(Mutex::new(Vec::new()));
+    let sink = Arc::clone(&got);
+    est.set_backend_sink(Box::new(move |i| sink.lock().unwrap().push(i)));
+    let reader = minenav::log::LogReader::open(&dir.join("sensors.mcap")).expect("log");
+    let mut merge = minenav::merge::ReorderBuffer::with_capacity(1 << 16);
+    for m in reader.messages().expect("messages") {
+        let m = m.expect("message").measurement;
+        if let Some(e) = merge.push(m) {
+            est.handle(&e, &mut |_| {});
+        }
+        while let Some(x) = merge.pop_until(merge.newest().saturating_sub(500_000_000)) {
+            est.handle(&x, &mut |_| {});
+        }
+    }
+    while let Some(x) = merge.pop_any() {
+        est.handle(&x, &mut |_| {});
+    }
+    let v = std::mem::take(&mut *got.lock().unwrap());
+    (cfg, v)
+}
