@@ -7,7 +7,7 @@
 //! The start is the alignment's (levelling and gyrocompassing for the attitude; the position
 //! from a target sighting, `alignment.position_source = "target"`, or from the config). Whether
 //! the map holds the vehicle is `MAP_LOCKED` ([`MapLock`] in `estimator::lidar`): a sweep locks
-//! when it registers and the map explains at least `min_match_fraction` of its points; a sweep
+//! when it registers and the map explains at least `min_match_fraction` of its LiDAR returns; a sweep
 //! the map explains less of (the roadway changed there) is not used — the filter goes on on the
 //! INS and the wheels, and says so — and the next sweep that matches again locks again.
 
@@ -42,7 +42,7 @@ pub struct ModeConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub map: Option<PathBuf>,
     /// A registered sweep is locked to the map when the map's planes explain at least this
-    /// fraction of its points.
+    /// fraction of its LiDAR returns (`SweepPoint::returns`: the share of the scanner's view).
     pub min_match_fraction: f64,
     /// Without a locked sweep for this long the pose is no longer `MAP_LOCKED`, s.
     pub unlock_after_s: f64,

@@ -427,7 +427,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     );
     if let Some(l) = &counters.localize {
         eprintln!(
-            "replay: localized on the saved map: {} sweeps locked, {} not matching it; lost {} times, regained {}; map explained {:.0} % of a sweep on average (least {:.0} %)",
+            "replay: localized on the saved map: {} sweeps locked, {} not matching it; lost {} times, regained {}; the map explained {:.0} % of a sweep's returns on average (least {:.0} %)",
             l.sweeps_locked,
             l.sweeps_mismatch,
             l.unlocks,

@@ -68,6 +68,7 @@ fn scan_from(world: &[Vector3<f64>], p: &Vector3<f64>, r: &Matrix3<f64>) -> Vec<
             p: r.transpose() * (w - p),
             t: 0,
             intensity: 0.0,
+            returns: 1,
         })
         .collect()
 }

@@ -204,7 +204,27 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
         updated_after >= 20,
         "{updated_after} sweeps updated after the relined stretch"
     );
-    // On INS and wheels through it, locked again past it: the pose stays on the truth.
-    let ape = ape_max(&changed, "loc");
-    assert!(ape < 0.05, "APE max {ape:.4} m through the relined roadway");
+    // On INS and wheels through it (the wheels' scale error is the simulator's 0.4 %: 8 cm
+    // over the 20 m), then held to the map again: back on the truth past it.
+    let est = minenav::eval::read_tum(changed.join("loc/trajectory.tum")).expect("trajectory");
+    let e = common::eval(&common::truth(&changed), &est);
+    let ape = e.ape_stats.max;
+    assert!(ape < 0.1, "APE max {ape:.4} m through the relined roadway");
+    let past: Vec<f64> = e
+        .truth
+        .t_ns
+        .iter()
+        .zip(&e.ape)
+        .filter(|(t, _)| **t as f64 * 1e-9 > last_refused + 3.0)
+        .map(|(_, a)| *a)
+        .collect();
+    let past_max = past.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "relined: APE max {ape:.4} m; {} poses past it, max {past_max:.4} m",
+        past.len()
+    );
+    assert!(
+        past.len() > 100 && past_max < 0.03,
+        "APE max {past_max:.4} m past the relined stretch"
+    );
 }

@@ -506,6 +506,7 @@ impl LidarOdometry {
                         p: p.coords,
                         t: scan.t + d.t_offset_ns,
                         intensity: 0.0,
+                        returns: 1,
                     },
                     r * d.covariance * r.transpose(),
                 ));
@@ -744,7 +745,7 @@ impl LidarOdometry {
         *stats = model.stats;
         let rows = stats.matched.max(1) as f64;
         if let Some((lock, ..)) = &self.lock
-            && (stats.matched as f64) < lock.min_match_fraction * stats.points as f64
+            && (stats.returns_matched as f64) < lock.min_match_fraction * stats.returns as f64
         {
             f.restore(x0, p0);
             return SweepOutcome::Refused(Refusal::MapMismatch);
@@ -788,16 +789,17 @@ impl LidarOdometry {
         if outcome == SweepOutcome::Refused(Refusal::MapMismatch) {
             lock.mismatch();
         }
-        let fraction = (stats.points > 0).then(|| stats.matched as f64 / stats.points as f64);
+        let fraction =
+            (stats.returns > 0).then(|| stats.returns_matched as f64 / stats.returns as f64);
         match lock.sweep(t, outcome == SweepOutcome::Updated, fraction) {
             LockChange::Locked => tracing::info!(
-                "localizing: locked to the saved map at t = {:.1} s ({:.0} % of the sweep on it)",
+                "localizing: locked to the saved map at t = {:.1} s ({:.0} % of the sweep's returns on it)",
                 t as f64 * 1e-9,
                 100.0 * fraction.unwrap_or(0.0)
             ),
             LockChange::Unlocked => tracing::warn!(
                 "localizing: the saved map does not match here (t = {:.1} s, {:.0} % of the \
-                 sweep on it): unlocked, on INS and wheels until it matches again",
+                 sweep's returns on it): unlocked, on INS and wheels until it matches again",
                 t as f64 * 1e-9,
                 100.0 * fraction.unwrap_or(0.0)
             ),

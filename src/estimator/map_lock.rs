@@ -1,7 +1,10 @@
 //! Whether a saved map holds the vehicle (localization, `crate::localize`): `MAP_LOCKED`.
 //!
 //! A sweep locks when it registered against the frozen map and the map's planes explained at
-//! least `min_match_fraction` of its points. The pose stays locked for `unlock_after_s` after
+//! least `min_match_fraction` of its LiDAR returns (the share of the scanner's view: the
+//! downsampled points weighted by the returns of their voxels; unweighted, the far field a
+//! long roadway shows outnumbers the walls beside the vehicle, and a changed stretch all
+//! around the vehicle still looks like a match). The pose stays locked for `unlock_after_s` after
 //! the last locked sweep; then it is unlocked (counted, logged: "the map does not match here")
 //! and the next locked sweep re-locks it (counted, logged).
 

@@ -431,24 +431,33 @@ impl Eskf {
         self.last_good = (self.x, self.p);
     }
 
-    /// Tracks against a saved map, fixed in G (localization): the map is not built from this
-    /// pose, so no start offset is carried ([`Self::start_map`]'s); its states start at zero
-    /// with the saved map's own placement variances (`rot_var` rad², `trans_var` m²) and do
-    /// not drift as the vehicle drives (a frozen map is not renewed).
+    /// Tracks against a saved map, fixed in G (localization): the saved map is the frame the
+    /// vehicle navigates in, so its states are zero and stay so (no drift: a frozen map is not
+    /// renewed; the variance of one metre of the nominal drift keeps P positive definite).
+    /// Its placement in G (`rot_var` rad², `trans_var` m²: how well the mapping drive tied it
+    /// to the survey) is *considered*, like a new map's start offset ([`Self::start_map`]):
+    /// added to every reported pose covariance, never estimated — estimated, the wheels'
+    /// scale error and the INS would move the map under the vehicle.
     pub fn fix_map(&mut self, rot_var: f64, trans_var: f64) {
         self.x.map = MapFrame {
             anchor: self.x.nav.p,
             ..Default::default()
         };
-        self.map_start = None;
+        self.map_start = Some((
+            self.x.nav.p,
+            Matrix6::from_diagonal(&nalgebra::Vector6::new(
+                rot_var, rot_var, rot_var, trans_var, trans_var, trans_var,
+            )),
+        ));
         let zero = SMatrix::<f64, 6, N>::zeros();
         self.p.fixed_rows_mut::<6>(idx::MR).copy_from(&zero);
         self.p
             .fixed_columns_mut::<6>(idx::MR)
             .copy_from(&zero.transpose());
+        let (rot, trans) = self.noise.map_variances(1.0);
         for k in 0..3 {
-            self.p[(idx::MR + k, idx::MR + k)] = rot_var;
-            self.p[(idx::MT + k, idx::MT + k)] = trans_var;
+            self.p[(idx::MR + k, idx::MR + k)] = rot;
+            self.p[(idx::MT + k, idx::MT + k)] = trans;
         }
         self.noise.map_rotation_rw = 0.0;
         self.noise.map_translation_rw = 0.0;

@@ -227,6 +227,7 @@ mod tests {
             p: seen,
             t: (t_from * 1e9) as i64,
             intensity: 0.0,
+            returns: 1,
         }];
         let mut rej = PointRejections::default();
         h.deskew((t_to * 1e9) as i64, &mut pts, &mut rej);
@@ -237,6 +238,7 @@ mod tests {
             p: seen,
             t: -5,
             intensity: 0.0,
+            returns: 1,
         }];
         h.deskew((t_to * 1e9) as i64, &mut pts, &mut rej);
         assert!(pts.is_empty());

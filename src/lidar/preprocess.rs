@@ -12,8 +12,9 @@
 use super::{OdometryConfig, voxel_key};
 use crate::sensors::{LidarPoint, LidarScan, TimeNs};
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use rustc_hash::FxHashSet;
+use rustc_hash::FxHashMap;
 use serde::Serialize;
+use std::collections::hash_map::Entry;
 
 /// A point of a sweep, in I.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -25,6 +26,10 @@ pub struct SweepPoint {
     /// The LiDAR's intensity (reflectivity) as the PointCloud2 carries it: unused by the
     /// odometry, carried to the keyframes for the global map.
     pub intensity: f32,
+    /// The LiDAR returns this point stands for: those of its voxel (1 for a point not from
+    /// voxel downsampling). Returns are spread evenly over the scanner's field of view, so
+    /// return-weighted fractions are fractions of what the LiDAR sees, near or far.
+    pub returns: u32,
 }
 
 /// Points that the filters took out, by reason.
@@ -53,7 +58,8 @@ pub struct Preprocessor {
     box_min: Vector3<f64>,
     box_max: Vector3<f64>,
     use_box: bool,
-    occupied: FxHashSet<u64>,
+    /// The voxels taken in this sweep, each with its point's index in the sweep's points.
+    occupied: FxHashMap<u64, usize>,
 }
 
 impl Preprocessor {
@@ -67,7 +73,7 @@ impl Preprocessor {
             use_box: (0..3).all(|k| box_max[k] > box_min[k]),
             box_min,
             box_max,
-            occupied: FxHashSet::default(),
+            occupied: FxHashMap::default(),
         }
     }
 
@@ -129,8 +135,16 @@ impl Preprocessor {
                 (p.y * inv).floor() as i64,
                 (p.z * inv).floor() as i64,
             );
-            if !self.occupied.insert(key) {
-                continue;
+            match self.occupied.entry(key) {
+                Entry::Occupied(e) => {
+                    if let Some(kept) = out.get_mut(*e.get()) {
+                        kept.returns += 1;
+                    }
+                    continue;
+                }
+                Entry::Vacant(e) => {
+                    e.insert(out.len());
+                }
             }
             let time = scan.t + t_offset_ns as TimeNs;
             latest = Some(latest.map_or(time, |l| l.max(time)));
@@ -138,6 +152,7 @@ impl Preprocessor {
                 p: p.cast(),
                 t: time,
                 intensity,
+                returns: 1,
             });
         }
         latest
@@ -195,6 +210,8 @@ mod tests {
         assert!((out[0].p - Vector3::new(7.0, 0.1, 0.1)).norm() < 1e-6);
         // The intensity rides along to the keyframes (the global map's).
         assert_eq!((out[0].intensity, out[1].intensity), (42.0, 10.0));
+        // The first point stands for its voxel's two returns.
+        assert_eq!((out[0].returns, out[1].returns), (2, 1));
         assert_eq!(
             rej,
             PointRejections {

@@ -43,6 +43,10 @@ pub struct RegistrationStats {
     pub points: usize,
     /// Points with a plane at the last iteration.
     pub matched: usize,
+    /// The LiDAR returns the points stand for (`SweepPoint::returns`), and those of the
+    /// matched points: the share of the LiDAR's view the map explained.
+    pub returns: u64,
+    pub returns_matched: u64,
     pub searches: u32,
     pub iterations: u32,
     /// RMS point-to-plane residual of the matched points at the last linearisation, m.
@@ -85,6 +89,8 @@ struct Sums {
     /// Σ h² without the kernel's weights.
     rr_raw: f64,
     rows: usize,
+    /// The LiDAR returns the rows' points stand for.
+    returns: u64,
 }
 
 impl Sums {
@@ -95,6 +101,7 @@ impl Sums {
             rr: 0.0,
             rr_raw: 0.0,
             rows: 0,
+            returns: 0,
         }
     }
 }
@@ -119,6 +126,7 @@ impl<'a> PointToPlane<'a> {
             converged_steps: 0,
             stats: RegistrationStats {
                 points: points.len(),
+                returns: points.iter().map(|p| p.returns as u64).sum(),
                 ..RegistrationStats::default()
             },
         }
@@ -194,6 +202,7 @@ fn chunk(
         s.rr += h * h * w;
         s.rr_raw += h * h;
         s.rows += 1;
+        s.returns += pt.returns as u64;
     }
     s
 }
@@ -251,12 +260,14 @@ impl MeasurementModel for PointToPlane<'_> {
             total.rr += p.rr;
             total.rr_raw += p.rr_raw;
             total.rows += p.rows;
+            total.returns += p.returns;
         }
         if search {
             self.stats.searches += 1;
         }
         self.stats.iterations += 1;
         self.stats.matched = total.rows;
+        self.stats.returns_matched = total.returns;
         let mean_square = total.rr_raw / total.rows.max(1) as f64;
         self.stats.residual_rms_m = mean_square.sqrt();
         if self.stats.iterations == 1 {
