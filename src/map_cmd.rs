@@ -2,7 +2,9 @@
 //! [--frame enu|wgs84]`: the map of a replay's output directory, rebuilt from the inputs the
 //! replay kept there (`map_files::MapInputs`), without the log; or of a daemon's state
 //! directory (`DIR/map`, docs/formats.md "The map on disk") with `--config`, its saved inputs
-//! run through the config's backend.
+//! run through the config's backend. `minenav map update EARLIER LATER -o OUT`: the earlier
+//! map extended by a later mapping drive, the parts the later drive re-surveyed replaced
+//! (`map::update`).
 
 use crate::earth::EnuFrame;
 use crate::map::{GlobalMap, MapFormat, MapSummary};
@@ -63,6 +65,26 @@ pub enum MapCommand {
         #[arg(long, default_value_t = 2000)]
         picture_px: u32,
     },
+    /// Extends a saved map by a later mapping drive in the same frame: where the later drive
+    /// came as close as the earlier one, its view replaces the earlier one's. Writes a map
+    /// directory (as a replay's) that `map info|export` and `replay --localize` read.
+    Update {
+        /// The saved map: a `minenav replay` output directory, or a daemon's state directory.
+        earlier: PathBuf,
+        /// The later drive's map (the same kinds), in the same [origin].
+        later: PathBuf,
+        /// With a state directory: the daemon's config (origin, backend, targets, voxel).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Directory the updated map goes into.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// An earlier point is replaced when the later drive passed within its measured
+        /// distance plus this, m (default: a keyframe's spacing, 1 m: two drives along one
+        /// roadway pass each surface within a keyframe of each other).
+        #[arg(long, default_value_t = 1.0)]
+        margin_m: f64,
+    },
 }
 
 pub fn run(args: &MapArgs) -> Result<()> {
@@ -95,6 +117,26 @@ pub fn run(args: &MapArgs) -> Result<()> {
             *frame,
             *picture_px,
         ),
+        MapCommand::Update {
+            earlier,
+            later,
+            config,
+            output,
+            margin_m,
+        } => update(earlier, later, config.as_deref(), output, *margin_m),
+    }
+}
+
+/// A run's map inputs: a replay's output directory, or a state directory with its config.
+fn read_run(run: &std::path::Path, config: Option<&std::path::Path>) -> Result<RunMap> {
+    use crate::runtime::map_store::run_map;
+    match (run_map::map_dir(run), config) {
+        (Some(_), Some(c)) => run_map::load(run, &crate::config::Config::load(c)?),
+        (Some(_), None) => anyhow::bail!(
+            "{} holds a daemon's saved map: give the daemon's config with --config",
+            run.display()
+        ),
+        (None, _) => MapInputs::load(run),
     }
 }
 
@@ -104,15 +146,7 @@ fn load(
     config: Option<&std::path::Path>,
     voxel: Option<f64>,
 ) -> Result<(RunMap, GlobalMap, f64)> {
-    use crate::runtime::map_store::run_map;
-    let mut r = match (run_map::map_dir(run), config) {
-        (Some(_), Some(c)) => run_map::load(run, &crate::config::Config::load(c)?)?,
-        (Some(_), None) => anyhow::bail!(
-            "{} holds a daemon's saved map: give the daemon's config with --config",
-            run.display()
-        ),
-        (None, _) => MapInputs::load(run)?,
-    };
+    let mut r = read_run(run, config)?;
     let (clouds, poses) = (std::mem::take(&mut r.clouds), std::mem::take(&mut r.poses));
     let inputs = &r.inputs;
     let voxel = voxel.unwrap_or(inputs.voxel_m);
@@ -244,6 +278,86 @@ fn export(
         build_s,
         written.write_s
     );
+    for f in &written.files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+/// `map update`: the earlier map, superseded where the later drive re-surveyed, plus the later
+/// drive's keyframes, written into `output` with the map's files.
+fn update(
+    earlier: &std::path::Path,
+    later: &std::path::Path,
+    config: Option<&std::path::Path>,
+    output: &std::path::Path,
+    margin_m: f64,
+) -> Result<()> {
+    anyhow::ensure!(
+        margin_m.is_finite() && (0.0..=50.0).contains(&margin_m),
+        "--margin-m {margin_m}: must be in 0…50 m"
+    );
+    let (a, b) = (read_run(earlier, config)?, read_run(later, config)?);
+    let (oa, ob) = (&a.inputs.origin, &b.inputs.origin);
+    anyhow::ensure!(
+        (oa.lat - ob.lat).abs() < 1e-9
+            && (oa.lon - ob.lon).abs() < 1e-9
+            && (oa.h - ob.h).abs() < 1e-3,
+        "{} and {} are in the frames of different origins",
+        earlier.display(),
+        later.display()
+    );
+    let (a_end, b_start) = (
+        a.trajectory.last().map(|p| p.0),
+        b.trajectory.first().map(|p| p.0),
+    );
+    anyhow::ensure!(
+        matches!((a_end, b_start), (Some(e), Some(s)) if e < s),
+        "{} must be the later drive: its trajectory starts before {}'s ends",
+        later.display(),
+        earlier.display()
+    );
+    let started = Instant::now();
+    let mut stats = crate::map::update::UpdateStats::default();
+    let (mut clouds, mut poses) =
+        crate::map::update::supersede(a.clouds, &a.poses, &b.poses, margin_m, &mut stats);
+    stats.later_keyframes = b.clouds.len();
+    stats.later_points = b.clouds.iter().map(|c| c.len()).sum();
+    clouds.extend(b.clouds);
+    poses.extend(b.poses);
+    // The targets of both, the later drive's where both have one.
+    let mut targets = a.inputs.targets.clone();
+    for t in &b.inputs.targets {
+        targets.retain(|x| x.id != t.id);
+        targets.push(*t);
+    }
+    targets.sort_by_key(|t| t.id);
+    std::fs::create_dir_all(output)
+        .with_context(|| format!("cannot create {}", output.display()))?;
+    let mut w = crate::eval::TumWriter::create(output.join("trajectory.tum"))?;
+    for (t, p) in a.trajectory.iter().chain(&b.trajectory) {
+        w.write(*t, p)?;
+    }
+    w.finish()?;
+    let cfg = crate::map::MapConfig {
+        voxel_m: a.inputs.voxel_m,
+        ..Default::default()
+    };
+    let written = map_files::write_run(output, clouds, &poses, &targets, oa, &cfg)?;
+    eprintln!(
+        "map update: {} of the earlier {} points superseded ({} keyframes emptied, {} kept), {} \
+         keyframes ({} points) of the later drive added, in {:.2} s",
+        stats.superseded_points,
+        stats.earlier_points,
+        stats.emptied_keyframes,
+        stats.earlier_keyframes - stats.emptied_keyframes,
+        stats.later_keyframes,
+        stats.later_points,
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(m) = &written.summary {
+        eprintln!("map update: {} points, {} keyframes", m.points, m.keyframes);
+    }
     for f in &written.files {
         println!("{}", f.display());
     }

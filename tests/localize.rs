@@ -5,6 +5,10 @@
 //! drive through 20 m of relined roadway (new walls inside both ribs, a lowered roof) loses the
 //! lock there, says so, goes on on INS and wheels, and locks again past it. The saved map may
 //! be a daemon's state directory (its backend inputs) as well as a replay's output.
+//!
+//! Map update: a later mapping drive through the relined stretch (`minenav map update`)
+//! replaces the old ribs there with the new walls, keeps the end of the side roadway it did
+//! not drive to, and a drive on the updated map no longer loses the lock there.
 
 mod common;
 
@@ -38,14 +42,24 @@ fn short_corridor_text() -> String {
 
 /// The short corridor driven from the side roadway back to the start, 2 m/s, its own noise.
 fn second_drive(seed: u64, extra: &str) -> Scenario {
+    drive(seed, 1, SECOND_DRIVE, extra)
+}
+
+/// The short corridor with its own noise `seed`, on day `day` (1: the first drive's), along
+/// `route`, with `extra` in the world.
+fn drive(seed: u64, day: u32, route: &str, extra: &str) -> Scenario {
     let text = short_corridor_text()
         .replace("seed = 7", &format!("seed = {seed}"))
         .replace(
+            "start_time = 2026-01-01T00:00:00Z",
+            &format!("start_time = 2026-01-{day:02}T00:00:00Z"),
+        )
+        .replace(
             "waypoints = [[0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [40.0, 21.5, 0.0]]\nspeed_mps = 3.0",
-            SECOND_DRIVE,
+            route,
         )
         + extra;
-    assert!(text.contains(SECOND_DRIVE), "the route was replaced");
+    assert!(text.contains(route), "the route was replaced");
     Scenario::from_toml(&text, "second-drive").expect("valid scenario")
 }
 
@@ -227,4 +241,115 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
         past.len() > 100 && past_max < 0.03,
         "APE max {past_max:.4} m past the relined stretch"
     );
+}
+
+/// Points of the map in `dir` (a replay's output or an updated map) inside the box `lo`..`hi`,
+/// and how many of them the first day's drive measured.
+fn points_in(dir: &Path, lo: [f64; 3], hi: [f64; 3]) -> (usize, usize) {
+    let r = minenav::map_files::MapInputs::load(dir).expect("map inputs");
+    let map = minenav::map::GlobalMap::build(r.clouds, &r.poses, r.inputs.voxel_m).expect("map");
+    let day_2 = 1_767_312_000_000_000_000; // 2026-01-02T00:00:00Z
+    let inside: Vec<_> = map
+        .points()
+        .iter()
+        .filter(|q| (0..3).all(|k| (lo[k]..hi[k]).contains(&(q.p[k] as f64))))
+        .collect();
+    let first = inside.iter().filter(|q| map.time_of(q) < day_2).count();
+    (inside.len(), first)
+}
+
+#[test]
+fn a_later_drive_through_the_relined_stretch_updates_the_map() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let first = tmp.path().join("first");
+    sim(&Scenario::load("short-corridor").expect("builtin"), &first);
+    replay(&first, "out", None);
+    // The next day, mapping again: the second drive's route (from the side roadway 18 m in,
+    // past both targets: they tie the drive to the survey, heading too), through the relined
+    // stretch (x 10..30 m).
+    let later = tmp.path().join("later");
+    sim(&drive(11, 2, SECOND_DRIVE, RELINED), &later);
+    let s = replay(&later, "out", None);
+    assert_eq!(
+        s["start_position"]["source"], "target",
+        "{}",
+        s["start_position"]
+    );
+    let updated = tmp.path().join("updated");
+    let bin = env!("CARGO_BIN_EXE_minenav");
+    let out = std::process::Command::new(bin)
+        .args(["map", "update"])
+        .arg(first.join("out"))
+        .arg(later.join("out"))
+        .arg("-o")
+        .arg(&updated)
+        .output()
+        .expect("minenav map update runs");
+    let said = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{said}");
+    assert!(out.status.success(), "{said}");
+    // The later drive the wrong way round in time is refused.
+    let back = std::process::Command::new(bin)
+        .args(["map", "update"])
+        .arg(later.join("out"))
+        .arg(first.join("out"))
+        .arg("-o")
+        .arg(tmp.path().join("backwards"))
+        .output()
+        .expect("runs");
+    assert!(!back.status.success());
+    assert!(String::from_utf8_lossy(&back.stderr).contains("must be the later drive"));
+
+    // The old ribs of the relined stretch (|y| 2.2..2.6 m, below the arch's spring) are gone,
+    // the new walls' faces (|y| 1.4..1.6 m) are there; nothing of the new walls was mapped
+    // before.
+    let (x0, x1) = (12.0, 28.0);
+    let ribs = |dir: &Path| {
+        points_in(dir, [x0, 2.2, 0.3], [x1, 2.6, 2.5]).0
+            + points_in(dir, [x0, -2.6, 0.3], [x1, -2.2, 2.5]).0
+    };
+    let walls = |dir: &Path| {
+        points_in(dir, [x0, 1.4, 0.3], [x1, 1.6, 2.5]).0
+            + points_in(dir, [x0, -1.6, 0.3], [x1, -1.4, 2.5]).0
+    };
+    let (ribs_before, ribs_after) = (ribs(&first.join("out")), ribs(&updated));
+    let (walls_before, walls_after) = (walls(&first.join("out")), walls(&updated));
+    eprintln!(
+        "relined stretch: old ribs {ribs_before} -> {ribs_after} points, new walls \
+         {walls_before} -> {walls_after}"
+    );
+    assert!(
+        ribs_before > 1000 && ribs_after * 100 < ribs_before,
+        "{ribs_before} -> {ribs_after}"
+    );
+    assert!(
+        walls_before < 50 && walls_after > 1000,
+        "{walls_before} -> {walls_after}"
+    );
+    // The side roadway's end, where the later drive did not come (it started 18 m in; the
+    // first drive stopped at 21.5 m), keeps the first drive's map.
+    let (before, _) = points_in(&first.join("out"), [37.0, 30.0, -1.0], [43.0, 45.0, 5.0]);
+    let (after, of_first) = points_in(&updated, [37.0, 30.0, -1.0], [43.0, 45.0, 5.0]);
+    eprintln!("side roadway's end: {before} -> {after} points, {of_first} of the first drive");
+    // The first drive's points are kept there (it saw the end from closer), beside the later
+    // drive's (a voxel shows the copy nearer its centre): a rule replacing whatever the later
+    // drive could see would leave none of them.
+    assert!(
+        of_first * 4 > before && after * 3 > before * 2,
+        "{before} -> {after} ({of_first} of the first drive)"
+    );
+
+    // A third drive through the relined world, on the updated map: locked all the way.
+    let third = tmp.path().join("third");
+    sim(&drive(12, 3, SECOND_DRIVE, RELINED), &third);
+    let s = replay(&third, "loc", Some(&updated));
+    let l = &s["counters"]["localize"];
+    eprintln!("on the updated map: {l}");
+    assert_eq!(
+        (&l["sweeps_mismatch"], &l["unlocks"]),
+        (&0.into(), &0.into()),
+        "{l}"
+    );
+    let ape = ape_max(&third, "loc");
+    assert!(ape < 0.04, "APE max {ape:.4} m on the updated map");
 }

@@ -11,6 +11,7 @@ pub mod config;
 pub mod picture;
 pub mod revisits;
 pub mod summary;
+pub mod update;
 
 pub use config::{MapConfig, MapFormat};
 pub use summary::MapSummary;
@@ -81,6 +82,15 @@ impl KeyframeCloud {
 
     pub fn intensity(&self, k: usize) -> f32 {
         self.intensities[k]
+    }
+
+    /// Keeps the points (in I, m) for which `keep` says so.
+    pub fn retain(&mut self, mut keep: impl FnMut(Vector3<f64>) -> bool) {
+        let kept: Vec<bool> = (0..self.len()).map(|k| keep(self.point(k))).collect();
+        let mut flags = kept.iter();
+        self.points.retain(|_| *flags.next().unwrap_or(&false));
+        let mut flags = kept.iter();
+        self.intensities.retain(|_| *flags.next().unwrap_or(&false));
     }
 
     /// Bytes of heap this cloud holds.
