@@ -159,6 +159,52 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     let after = std::fs::metadata(saved.join("map.json")).expect("map still there");
     assert_eq!(saved_map.modified().ok(), after.modified().ok());
 
+    // The daemon on the same drive (`minenav run --replay`, [mode] in its config): its
+    // consumers see MAP_LOCKED once it navigates, never MAP_CORRECTED (no backend).
+    let prefix = format!("minenav-test-localize-{}", std::process::id());
+    let cfg = second.join("config-daemon.toml");
+    let base = std::fs::read_to_string(second.join("config-target.toml")).expect("config");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{base}\n[daemon]\nservice_prefix = \"{prefix}\"\n[mode]\nkind = \"localize\"\nmap = \"{}\"\n",
+            saved.display()
+        ),
+    )
+    .expect("write config");
+    let mut daemon = std::process::Command::new(env!("CARGO_BIN_EXE_minenav"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .arg("--replay")
+        .arg(second.join("sensors.mcap"))
+        .args(["--speed", "4"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("daemon starts");
+    let poses = common::watch(&mut daemon, &prefix, None);
+    let out = daemon.wait_with_output().expect("daemon ends");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    use minenav::runtime::published::status;
+    let navigating: Vec<_> = poses
+        .iter()
+        .filter(|p| p.status & status::NAVIGATING != 0)
+        .collect();
+    let locked = navigating
+        .iter()
+        .filter(|p| p.status & status::MAP_LOCKED != 0)
+        .count();
+    eprintln!(
+        "daemon: {} poses, {} navigating, {locked} MAP_LOCKED",
+        poses.len(),
+        navigating.len()
+    );
+    assert!(navigating.len() > 1000 && locked * 100 >= navigating.len() * 95);
+    assert!(poses.iter().all(|p| p.status & status::MAP_CORRECTED == 0));
+
     // The same map saved the daemon's way: the first drive's backend inputs in a state
     // directory's map store.
     let state = tmp.path().join("state");

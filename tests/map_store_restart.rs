@@ -15,7 +15,6 @@ use minenav::runtime::backend::{MapOdomCell, backend_of};
 use minenav::runtime::map_store::{MapStore, restore};
 use minenav::runtime::payload::PosePayload;
 use minenav::runtime::published::status;
-use minenav::runtime::publisher::{node_builder, open_pose_subscriber};
 use rand::{RngExt, SeedableRng};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -178,51 +177,6 @@ fn a_fresh_alignment_keeps_the_old_map_aside() {
     assert_eq!(back.len(), 1);
 }
 
-/// Poses published on `prefix` until `child` ends (or is killed by `kill_after`).
-fn watch(
-    child: &mut std::process::Child,
-    prefix: &str,
-    kill_after: Option<Duration>,
-) -> Vec<PosePayload> {
-    let node = node_builder(None)
-        .unwrap()
-        .create::<iceoryx2::prelude::ipc::Service>()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let sub = loop {
-        match open_pose_subscriber(&node, prefix) {
-            Ok(s) => break s,
-            Err(e) => {
-                assert!(child.try_wait().unwrap().is_none(), "daemon ended");
-                assert!(Instant::now() < deadline, "no pose service: {e:#}");
-                std::thread::sleep(Duration::from_millis(2));
-            }
-        }
-    };
-    let mut got: Vec<PosePayload> = Vec::new();
-    let mut navigating_at = None;
-    while child.try_wait().unwrap().is_none() {
-        while let Some(p) = sub.receive().unwrap() {
-            got.push(*p);
-        }
-        if navigating_at.is_none() && got.iter().any(|p| p.status & status::NAVIGATING != 0) {
-            navigating_at = Some(Instant::now());
-        }
-        if let (Some(t), Some(d)) = (navigating_at, kill_after)
-            && t.elapsed() >= d
-        {
-            child.kill().unwrap(); // SIGKILL
-            let _ = child.wait();
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(3));
-    }
-    while let Some(p) = sub.receive().unwrap() {
-        got.push(*p);
-    }
-    got
-}
-
 #[test]
 fn kill_9_in_a_replayed_drive_resumes_with_every_committed_keyframe() {
     let t0 = Instant::now();
@@ -267,7 +221,7 @@ fn kill_9_in_a_replayed_drive_resumes_with_every_committed_keyframe() {
         };
         let kill_after = Duration::from_millis(rng.random_range(500..3500));
         let mut first = run(&sim.join("sensors.mcap"));
-        let before = watch(&mut first, &prefix, Some(kill_after));
+        let before = common::watch(&mut first, &prefix, Some(kill_after));
         // What was committed: a copy of the map read as the restart will read it.
         let copy = dir.path().join(format!("copy{trial}"));
         std::fs::create_dir_all(&copy).unwrap();
@@ -294,7 +248,7 @@ fn kill_9_in_a_replayed_drive_resumes_with_every_committed_keyframe() {
         }
         w.finish().unwrap();
         let mut second = run(&rest);
-        let after = watch(&mut second, &prefix, None);
+        let after = common::watch(&mut second, &prefix, None);
         let out = second.wait_with_output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{err}");

@@ -88,3 +88,55 @@ pub fn backend_inputs(
     let v = std::mem::take(&mut *got.lock().unwrap());
     (cfg, v)
 }
+
+/// Poses published on `prefix` until `child` ends (or is killed by `kill_after`).
+pub fn watch(
+    child: &mut std::process::Child,
+    prefix: &str,
+    kill_after: Option<std::time::Duration>,
+) -> Vec<minenav::runtime::payload::PosePayload> {
+    let node = minenav::runtime::publisher::node_builder(None)
+        .unwrap()
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let sub = loop {
+        match minenav::runtime::publisher::open_pose_subscriber(&node, prefix) {
+            Ok(s) => break s,
+            Err(e) => {
+                assert!(child.try_wait().unwrap().is_none(), "daemon ended");
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "no pose service: {e:#}"
+                );
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
+        }
+    };
+    let mut got: Vec<minenav::runtime::payload::PosePayload> = Vec::new();
+    let mut navigating_at = None;
+    while child.try_wait().unwrap().is_none() {
+        while let Some(p) = sub.receive().unwrap() {
+            got.push(*p);
+        }
+        if navigating_at.is_none()
+            && got
+                .iter()
+                .any(|p| p.status & minenav::runtime::published::status::NAVIGATING != 0)
+        {
+            navigating_at = Some(std::time::Instant::now());
+        }
+        if let (Some(t), Some(d)) = (navigating_at, kill_after)
+            && t.elapsed() >= d
+        {
+            child.kill().unwrap(); // SIGKILL
+            let _ = child.wait();
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(3));
+    }
+    while let Some(p) = sub.receive().unwrap() {
+        got.push(*p);
+    }
+    got
+}
