@@ -16,6 +16,7 @@
 //! reset). Points the map does not explain wait for confirmation ([`Confirmer`]).
 
 use super::map_lock::{LockChange, LockCounters, MapLock};
+use super::saved_map::SavedMap;
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
 use crate::config::Config;
 use crate::filter::{Eskf, UpdateOutcome};
@@ -297,6 +298,8 @@ pub struct LidarOdometry {
     /// Localizing: the map is a saved one, frozen (never inserted into, evicted or re-seeded),
     /// the lock to it, and its placement variances in G (rotation rad², translation m²).
     lock: Option<(MapLock, f64, f64)>,
+    /// Localizing: the saved map, paged into `map` around the vehicle.
+    saved: Option<SavedMap>,
 }
 
 impl LidarOdometry {
@@ -350,6 +353,7 @@ impl LidarOdometry {
             counters: LidarCounters::default(),
             started: None,
             lock: None,
+            saved: None,
             cfg: odo,
         })
     }
@@ -362,9 +366,7 @@ impl LidarOdometry {
     /// Localizes on a saved map from now on: its points (in G) make the map, frozen.
     pub fn localize_on(&mut self, points: &[Vector3<f64>], mode: &ModeConfig) {
         self.map.clear();
-        for p in points {
-            self.map.insert(p);
-        }
+        self.saved = Some(SavedMap::new(points, self.cfg.map_radius_m));
         self.lock = Some((
             MapLock::new(mode),
             mode.map_sigma_deg.to_radians().powi(2),
@@ -606,7 +608,11 @@ impl LidarOdometry {
         {
             f.fix_map(rot, trans);
         }
-        let outcome = if self.map.is_empty() {
+        if let Some(saved) = &mut self.saved {
+            saved.page(&mut self.map, &f.x.nav.p);
+        }
+        // Localizing, an empty map is a place the saved map does not reach: nothing to start.
+        let outcome = if self.map.is_empty() && self.lock.is_none() {
             f.start_map();
             self.map_started = Some(t_end);
             SweepOutcome::MapStarted

@@ -20,6 +20,7 @@
 mod alignment;
 pub mod lidar;
 pub mod map_lock;
+pub mod saved_map;
 mod wheel;
 
 use crate::backend::{BackendInput, GnssObservation};

@@ -169,6 +169,11 @@ impl VoxelMap {
             return 0;
         }
         self.evicted_at = Some(*centre);
+        self.evict_beyond(centre)
+    }
+
+    /// Evicts the voxels farther than the radius from `centre` now; returns the voxels removed.
+    pub fn evict_beyond(&mut self, centre: &Vector3<f64>) -> usize {
         let (size, r2) = (self.size, self.radius * self.radius);
         let before = self.voxels.len();
         let mut removed_points = 0;
