@@ -192,6 +192,21 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     // A daemon recording is in the order its estimator consumed the measurements: fed as it
     // is, the estimator sees what it saw live (the same trajectory, bit for bit).
     let consumed_order = reader.in_consumption_order();
+    // One measurement: the estimator, the backend's share of it, the view's.
+    let mut step = |m: &crate::sensors::Measurement,
+                    estimator: &mut Estimator,
+                    backend: &mut Option<Backend>| {
+        estimator.handle(m, &mut emit);
+        to_backend(backend);
+        view_after(
+            &tap,
+            estimator,
+            m,
+            &mut view_health,
+            &mut next_health_t,
+            last_status.get(),
+        );
+    };
     // A log cut short (a recorder that lost power) is replayed up to its damage.
     let mut damaged: Option<String> = None;
     for item in messages.by_ref() {
@@ -207,8 +222,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         let t = msg.measurement.time();
         memory.sample(t);
         if consumed_order {
-            estimator.handle(&msg.measurement, &mut emit);
-            to_backend(&mut backend);
+            step(&msg.measurement, &mut estimator, &mut backend);
             if write_error.borrow().is_some() {
                 break;
             }
@@ -219,46 +233,20 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             continue;
         }
         if let Some(early) = merge.push(msg.measurement) {
-            estimator.handle(&early, &mut emit);
-            to_backend(&mut backend);
-            view_after(
-                &tap,
-                &mut estimator,
-                &early,
-                &mut view_health,
-                &mut next_health_t,
-                last_status.get(),
-            );
+            step(&early, &mut estimator, &mut backend);
         }
         while let Some(m) = merge.pop_until(merge.newest().saturating_sub(REORDER_WINDOW_NS)) {
-            estimator.handle(&m, &mut emit);
-            to_backend(&mut backend);
-            view_after(
-                &tap,
-                &mut estimator,
-                &m,
-                &mut view_health,
-                &mut next_health_t,
-                last_status.get(),
-            );
+            step(&m, &mut estimator, &mut backend);
         }
         if write_error.borrow().is_some() {
             break;
         }
     }
     while let Some(m) = merge.pop_any() {
-        estimator.handle(&m, &mut emit);
-        to_backend(&mut backend);
-        view_after(
-            &tap,
-            &mut estimator,
-            &m,
-            &mut view_health,
-            &mut next_health_t,
-            last_status.get(),
-        );
+        step(&m, &mut estimator, &mut backend);
     }
     bar.finish_and_clear();
+    drop(step);
     drop(emit);
     drop(to_backend);
     // The view sends what is queued, closes the recording and stops serving.

@@ -99,6 +99,19 @@ fn replay(dir: &Path, name: &str, map: Option<&Path>) -> serde_json::Value {
     common::summary(dir, name)
 }
 
+/// Replays `dir` into `dir/name` on the saved map `map`: the lock is never lost, no sweep
+/// mismatches, and the APE stays under `ape_m`. Returns the summary.
+fn localized_throughout(dir: &Path, name: &str, map: &Path, ape_m: f64) -> serde_json::Value {
+    let s = replay(dir, name, Some(map));
+    let l = &s["counters"]["localize"];
+    eprintln!("{name} on {}: {l}", map.display());
+    assert_eq!(l["unlocks"], 0, "{l}");
+    assert_eq!(l["sweeps_mismatch"], 0, "{l}");
+    let ape = ape_max(dir, name);
+    assert!(ape < ape_m, "APE max {ape:.4} m on {}", map.display());
+    s
+}
+
 fn ape_max(dir: &Path, name: &str) -> f64 {
     let est = minenav::eval::read_tum(dir.join(name).join("trajectory.tum")).expect("trajectory");
     common::eval(&common::truth(dir), &est).ape_stats.max
@@ -133,16 +146,13 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     // The second drive, the roadway as mapped.
     let second = tmp.path().join("second");
     sim(&second_drive(8, ""), &second);
-    let s = replay(&second, "loc", Some(&saved));
+    let s = localized_throughout(&second, "loc", &saved, 0.03);
     let l = &s["counters"]["localize"];
-    eprintln!("same roadway: {l}");
     assert_eq!(
         s["start_position"]["source"], "target",
         "{}",
         s["start_position"]
     );
-    assert_eq!(l["unlocks"], 0, "{l}");
-    assert_eq!(l["sweeps_mismatch"], 0, "{l}");
     // Locked with the first sweep after the alignment (the static period is 10 s).
     let first_lock = l["first_lock_s"].as_f64().expect("locked");
     let t0 = outcomes(&second, "loc")[0].0;
@@ -151,8 +161,6 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
         "locked {:.2} s after the first sweep",
         first_lock - t0
     );
-    let ape = ape_max(&second, "loc");
-    assert!(ape < 0.03, "APE max {ape:.4} m on the saved map");
     // Nothing added: no keyframe, no map written, the saved map untouched.
     assert_eq!(s["map"]["keyframes"], 0);
     assert!(!second.join("loc/map.pcd").exists());
@@ -217,19 +225,7 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
         store.append(i).expect("append");
     }
     drop(store);
-    let s = replay(&second, "loc-state", Some(&state));
-    let l = &s["counters"]["localize"];
-    eprintln!("from a state directory: {l}");
-    assert_eq!(
-        (&l["unlocks"], &l["sweeps_mismatch"]),
-        (&0.into(), &0.into()),
-        "{l}"
-    );
-    let ape = ape_max(&second, "loc-state");
-    assert!(
-        ape < 0.03,
-        "APE max {ape:.4} m on the state directory's map"
-    );
+    localized_throughout(&second, "loc-state", &state, 0.03);
 
     // The same drive through 20 m of relined roadway.
     let changed = tmp.path().join("changed");
@@ -388,14 +384,5 @@ fn a_later_drive_through_the_relined_stretch_updates_the_map() {
     // A third drive through the relined world, on the updated map: locked all the way.
     let third = tmp.path().join("third");
     sim(&drive(12, 3, SECOND_DRIVE, RELINED), &third);
-    let s = replay(&third, "loc", Some(&updated));
-    let l = &s["counters"]["localize"];
-    eprintln!("on the updated map: {l}");
-    assert_eq!(
-        (&l["sweeps_mismatch"], &l["unlocks"]),
-        (&0.into(), &0.into()),
-        "{l}"
-    );
-    let ape = ape_max(&third, "loc");
-    assert!(ape < 0.04, "APE max {ape:.4} m on the updated map");
+    localized_throughout(&third, "loc", &updated, 0.04);
 }

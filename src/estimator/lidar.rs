@@ -295,11 +295,18 @@ pub struct LidarOdometry {
     snapshot: Option<Box<SweepSnapshot>>,
     counters: LidarCounters,
     started: Option<TimeNs>,
-    /// Localizing: the map is a saved one, frozen (never inserted into, evicted or re-seeded),
-    /// the lock to it, and its placement variances in G (rotation rad², translation m²).
-    lock: Option<(MapLock, f64, f64)>,
-    /// Localizing: the saved map, paged into `map` around the vehicle.
-    saved: Option<SavedMap>,
+    /// Localizing: the map is a saved one, frozen (never inserted into, re-seeded or grown
+    /// into keyframes), paged in around the vehicle.
+    localizing: Option<Localizing>,
+}
+
+/// A saved map the frontend localizes on.
+struct Localizing {
+    saved: SavedMap,
+    lock: MapLock,
+    /// Its placement variances in G: rotation rad², translation m².
+    rot_var: f64,
+    trans_var: f64,
 }
 
 impl LidarOdometry {
@@ -352,8 +359,7 @@ impl LidarOdometry {
             snapshot: None,
             counters: LidarCounters::default(),
             started: None,
-            lock: None,
-            saved: None,
+            localizing: None,
             cfg: odo,
         })
     }
@@ -366,22 +372,22 @@ impl LidarOdometry {
     /// Localizes on a saved map from now on: its points (in G) make the map, frozen.
     pub fn localize_on(&mut self, points: &[Vector3<f64>], mode: &ModeConfig) {
         self.map.clear();
-        self.saved = Some(SavedMap::new(points, self.cfg.map_radius_m));
-        self.lock = Some((
-            MapLock::new(mode),
-            mode.map_sigma_deg.to_radians().powi(2),
-            mode.map_sigma_m.powi(2),
-        ));
+        self.localizing = Some(Localizing {
+            saved: SavedMap::new(points, self.cfg.map_radius_m),
+            lock: MapLock::new(mode),
+            rot_var: mode.map_sigma_deg.to_radians().powi(2),
+            trans_var: mode.map_sigma_m.powi(2),
+        });
     }
 
     /// Localizing: whether the saved map holds the vehicle at `t`.
     pub fn map_locked(&self, t: TimeNs) -> Option<bool> {
-        self.lock.as_ref().map(|(l, ..)| l.locked_at(t))
+        self.localizing.as_ref().map(|l| l.lock.locked_at(t))
     }
 
     /// Localizing: the lock's counters.
     pub fn lock_counters(&self) -> Option<&LockCounters> {
-        self.lock.as_ref().map(|(l, ..)| &l.counters)
+        self.localizing.as_ref().map(|l| &l.lock.counters)
     }
 
     pub fn counters(&self) -> &LidarCounters {
@@ -603,16 +609,14 @@ impl LidarOdometry {
             points: points.len(),
             ..RegistrationStats::default()
         };
-        if let Some((_, rot, trans)) = self.lock
-            && !f.map_fixed()
-        {
-            f.fix_map(rot, trans);
-        }
-        if let Some(saved) = &mut self.saved {
-            saved.page(&mut self.map, &f.x.nav.p);
+        if let Some(l) = &mut self.localizing {
+            if !f.map_fixed() {
+                f.fix_map(l.rot_var, l.trans_var);
+            }
+            l.saved.page(&mut self.map, &f.x.nav.p);
         }
         // Localizing, an empty map is a place the saved map does not reach: nothing to start.
-        let outcome = if self.map.is_empty() && self.lock.is_none() {
+        let outcome = if self.map.is_empty() && self.localizing.is_none() {
             f.start_map();
             self.map_started = Some(t_end);
             SweepOutcome::MapStarted
@@ -634,7 +638,9 @@ impl LidarOdometry {
                     .or(self.started)
                     .unwrap_or(t_end);
                 // A saved map is never replaced: the filter goes on on INS and wheels.
-                if self.lock.is_none() && (t_end - since) as f64 * 1e-9 >= self.cfg.reseed_after_s {
+                if self.localizing.is_none()
+                    && (t_end - since) as f64 * 1e-9 >= self.cfg.reseed_after_s
+                {
                     self.map.clear();
                     self.confirm.clear();
                     f.start_map();
@@ -653,7 +659,7 @@ impl LidarOdometry {
         };
         timing.register = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
-        if outcome.inserts() && self.lock.is_none() {
+        if outcome.inserts() && self.localizing.is_none() {
             // Into the map's frame (not G): the map stays one rigid body whose error the
             // filter estimates. A registered sweep's points the map did not explain wait for
             // confirmation (dust, moving bodies); a new map takes the whole sweep.
@@ -691,7 +697,8 @@ impl LidarOdometry {
             self.counters.sweeps_degenerate += 1;
         }
         self.track_lock(t_end, outcome, &stats);
-        let keyframe = outcome.inserts() && self.lock.is_none() && self.keyframe(f, t_end, &points);
+        let keyframe =
+            outcome.inserts() && self.localizing.is_none() && self.keyframe(f, t_end, &points);
         if self.collect || self.snapshot_budget.is_some() {
             let report = ScanReport {
                 t: t_end as f64 * 1e-9,
@@ -750,7 +757,7 @@ impl LidarOdometry {
         let result = f.update(&mut model, max_iter, None);
         *stats = model.stats;
         let rows = stats.matched.max(1) as f64;
-        if let Some((lock, ..)) = &self.lock
+        if let Some(Localizing { lock, .. }) = &self.localizing
             && (stats.returns_matched as f64) < lock.min_match_fraction * stats.returns as f64
         {
             f.restore(x0, p0);
@@ -789,7 +796,7 @@ impl LidarOdometry {
 
     /// Localizing: the sweep's part in the lock, and a log line when the lock changes.
     fn track_lock(&mut self, t: TimeNs, outcome: SweepOutcome, stats: &RegistrationStats) {
-        let Some((lock, ..)) = &mut self.lock else {
+        let Some(Localizing { lock, .. }) = &mut self.localizing else {
             return;
         };
         if outcome == SweepOutcome::Refused(Refusal::MapMismatch) {

@@ -407,17 +407,25 @@ impl Eskf {
     /// map-relative tilt rate against the Earth rate, which a map rebuilt as the vehicle
     /// drives corrupts: on roadway-500m it turned a 0.006° heading error into 0.25° in 30 s.
     pub fn start_map(&mut self) {
-        self.x.map = MapFrame {
-            anchor: self.x.nav.p,
-            ..Default::default()
-        };
         // (δφ, δρ) of the map = (R δθ, δp) of the pose now.
         let mut g = Matrix6::zeros();
         g.fixed_view_mut::<3, 3>(0, 3).copy_from(&self.x.nav.r);
         g.fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&Matrix3::identity());
         let pose = self.p.fixed_view::<6, 6>(idx::P, idx::P).into_owned();
-        self.map_start = Some((self.x.nav.p, g * pose * g.transpose()));
+        self.restart_map_states(g * pose * g.transpose());
+        self.last_good = (self.x, self.p);
+    }
+
+    /// The map states at zero, anchored at the vehicle, uncorrelated, with the variance of one
+    /// metre of drift (P stays positive definite); `considered`: the map's own offset in G,
+    /// (δφ, δρ), carried in the reported covariance ([`Self::pose_covariance`]).
+    fn restart_map_states(&mut self, considered: Matrix6<f64>) {
+        self.x.map = MapFrame {
+            anchor: self.x.nav.p,
+            ..Default::default()
+        };
+        self.map_start = Some((self.x.nav.p, considered));
         let zero = SMatrix::<f64, 6, N>::zeros();
         self.p.fixed_rows_mut::<6>(idx::MR).copy_from(&zero);
         self.p
@@ -428,7 +436,6 @@ impl Eskf {
             self.p[(idx::MR + k, idx::MR + k)] = rot;
             self.p[(idx::MT + k, idx::MT + k)] = trans;
         }
-        self.last_good = (self.x, self.p);
     }
 
     /// Tracks against a saved map, fixed in G (localization): the saved map is the frame the
@@ -439,26 +446,9 @@ impl Eskf {
     /// added to every reported pose covariance, never estimated — estimated, the wheels'
     /// scale error and the INS would move the map under the vehicle.
     pub fn fix_map(&mut self, rot_var: f64, trans_var: f64) {
-        self.x.map = MapFrame {
-            anchor: self.x.nav.p,
-            ..Default::default()
-        };
-        self.map_start = Some((
-            self.x.nav.p,
-            Matrix6::from_diagonal(&nalgebra::Vector6::new(
-                rot_var, rot_var, rot_var, trans_var, trans_var, trans_var,
-            )),
-        ));
-        let zero = SMatrix::<f64, 6, N>::zeros();
-        self.p.fixed_rows_mut::<6>(idx::MR).copy_from(&zero);
-        self.p
-            .fixed_columns_mut::<6>(idx::MR)
-            .copy_from(&zero.transpose());
-        let (rot, trans) = self.noise.map_variances(1.0);
-        for k in 0..3 {
-            self.p[(idx::MR + k, idx::MR + k)] = rot;
-            self.p[(idx::MT + k, idx::MT + k)] = trans;
-        }
+        self.restart_map_states(Matrix6::from_diagonal(&nalgebra::Vector6::new(
+            rot_var, rot_var, rot_var, trans_var, trans_var, trans_var,
+        )));
         self.noise.map_rotation_rw = 0.0;
         self.noise.map_translation_rw = 0.0;
         self.map_fixed = true;

@@ -26,6 +26,7 @@ from mcap.reader import make_reader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from foxglove_ws import Client, Decoder  # noqa: E402
+import short_corridor  # noqa: E402
 
 BIN = os.environ.get("MINENAV_BIN", "target/debug/minenav")
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,17 +49,16 @@ LIDAR = "front"
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     out = tmp_path_factory.mktemp("view")
-    text = (ROOT / "scenarios" / "short-corridor.toml").read_text()
-    text = text.replace("static_start_s = 10.0", "static_start_s = 3.0")
-    text = text.replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[12.0, 0.0, 0.0]")
-    text = text.replace("end_still_s = 3.0", "end_still_s = 1.0")
-    text = text.replace(
-        "[network]\nmesh_step_m = 0.5\n",
-        "[network]\nmesh_step_m = 0.5\n\n[network.surface]\nmin_en = [-10.0, -10.0]\nmax_en = [4.0, 10.0]\nheight_m = -1.0\n",
-    )
-    text += "\n[sensors.gnss]\nrate_hz = 5.0\nlever_arm_m = [0.0, 0.0, 1.0]\n"
-    (out / "scenario.toml").write_text(text)
-    subprocess.run([BIN, "sim", str(out / "scenario.toml"), "-q", "-o", str(out / "sim")], check=True)
+
+    def edit(text):
+        text = text.replace("end_still_s = 3.0", "end_still_s = 1.0")
+        text = text.replace(
+            "[network]\nmesh_step_m = 0.5\n",
+            "[network]\nmesh_step_m = 0.5\n\n[network.surface]\nmin_en = [-10.0, -10.0]\nmax_en = [4.0, 10.0]\nheight_m = -1.0\n",
+        )
+        return text + "\n[sensors.gnss]\nrate_hz = 5.0\nlever_arm_m = [0.0, 0.0, 1.0]\n"
+
+    short_corridor.simulate(out, 3.0, 12.0, edit=edit, sim_out=out / "sim")
     return out
 
 

@@ -4,7 +4,6 @@ LiDAR's point moved into I by the config's T_I_L, and its time is the PointCloud
 the sweep's first point. Needs only mcap-ros2-support (KISS-ICP itself is not run here)."""
 
 import json
-import os
 import subprocess
 import sys
 import tomllib
@@ -14,7 +13,9 @@ import numpy as np
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 
-BIN = os.environ.get("MINENAV_BIN", "target/debug/minenav")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import short_corridor  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 PEER = ROOT / "benches" / "kiss_icp_peer.py"
 REAR = """
@@ -34,14 +35,10 @@ FRAMES = 4
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("peer")
     # short-corridor cut down (1 s static start, the first 12 m) with a second, tilted LiDAR.
-    text = (ROOT / "scenarios" / "short-corridor.toml").read_text()
-    text = text.replace("static_start_s = 10.0", "static_start_s = 1.0")
-    text = text.replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[12.0, 0.0, 0.0]")
-    text = text.replace("[sensors.uwb]", REAR + "\n[sensors.uwb]")
+    text = short_corridor.simulate(
+        out, 1.0, 12.0, edit=lambda t: t.replace("[sensors.uwb]", REAR + "\n[sensors.uwb]")
+    )
     assert "name = \"rear\"" in text
-    scenario = out / "scenario.toml"
-    scenario.write_text(text)
-    subprocess.run([BIN, "sim", str(scenario), "-q", "-o", str(out)], check=True)
     dump = out / "sweeps"
     result = subprocess.run(
         [sys.executable, str(PEER), str(out), "--frames", str(FRAMES), "--dump", str(dump), "--threads", ""],

@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import short_corridor  # noqa: E402
+
 BIN = os.environ.get("MINENAV_BIN", "target/debug/minenav")
 ROOT = Path(__file__).resolve().parents[2]
 CONSUMER = ROOT / "examples" / "pose_consumer.py"
@@ -18,11 +21,7 @@ CONSUMER = ROOT / "examples" / "pose_consumer.py"
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     out = tmp_path_factory.mktemp("daemon")
-    text = (ROOT / "scenarios" / "short-corridor.toml").read_text()
-    text = text.replace("static_start_s = 10.0", "static_start_s = 3.0")
-    text = text.replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]")
-    (out / "scenario.toml").write_text(text)
-    subprocess.run([BIN, "sim", str(out / "scenario.toml"), "--no-lidar", "-q", "-o", str(out)], check=True)
+    short_corridor.simulate(out, 3.0, 30.0, no_lidar=True)
     prefix = f"minenav-pytest-{os.getpid()}"
     cfg = out / "run.toml"
     cfg.write_text((out / "config.toml").read_text() + f'\n[daemon]\nservice_prefix = "{prefix}"\n')

@@ -4,28 +4,22 @@ and Earth rate at rest, cumulative wheel ticks, beacons of the scenario's target
 layout of docs/formats.md)."""
 
 import math
-import os
 import struct
-import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 
-BIN = os.environ.get("MINENAV_BIN", "target/debug/minenav")
-ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import short_corridor  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def sim_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
     # short-corridor, cut down: 3 s static start and only the first 30 m (keeps the test quick).
-    text = (ROOT / "scenarios" / "short-corridor.toml").read_text()
-    text = text.replace("static_start_s = 10.0", "static_start_s = 3.0")
-    text = text.replace("[40.0, 0.0, 0.0], [40.0, 21.5, 0.0]", "[30.0, 0.0, 0.0]")
-    scenario = out / "scenario.toml"
-    scenario.write_text(text)
-    subprocess.run([BIN, "sim", str(scenario), "-q", "-o", str(out)], check=True)
+    short_corridor.simulate(out, 3.0, 30.0)
     return out
 
 
