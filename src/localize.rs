@@ -10,6 +10,8 @@
 //! when it registers and the map explains at least `min_match_fraction` of its LiDAR returns; a sweep
 //! the map explains less of (the roadway changed there) is not used — the filter goes on on the
 //! INS and the wheels, and says so — and the next sweep that matches again locks again.
+//! Targets seen while driving correct the pose, or relocalize it when they disagree with it
+//! (`estimator::target_fix`).
 
 use crate::config::Config;
 use crate::map::GlobalMap;

@@ -78,19 +78,31 @@ fn sim(scenario: &Scenario, dir: &Path) {
 /// Replays `dir`'s log into `dir/name`, localizing on `map` when given; the start position
 /// from the targets (not the simulator's true start).
 fn replay(dir: &Path, name: &str, map: Option<&Path>) -> serde_json::Value {
-    let config = dir.join("config.toml");
-    let text = std::fs::read_to_string(&config).expect("config");
+    let text = std::fs::read_to_string(dir.join("config.toml")).expect("config");
     let text = text.replace(
         "position_source = \"configured\"",
         "position_source = \"target\"",
     );
-    let config = dir.join("config-target.toml");
+    replay_with(dir, name, map, "config-target.toml", &text, &[])
+}
+
+/// Replays `dir`'s log into `dir/name` with the config `text` (written to `dir/file`),
+/// localizing on `map` when given, the inputs `disable`d.
+fn replay_with(
+    dir: &Path,
+    name: &str,
+    map: Option<&Path>,
+    file: &str,
+    text: &str,
+    disable: &[&str],
+) -> serde_json::Value {
+    let config = dir.join(file);
     std::fs::write(&config, text).expect("write config");
     run(&ReplayArgs {
         log: dir.join("sensors.mcap"),
         config,
         output: dir.join(name),
-        disable: vec![],
+        disable: disable.iter().map(|d| d.to_string()).collect(),
         quiet: true,
         localize: map.map(Path::to_path_buf),
         view: Default::default(),
@@ -385,4 +397,125 @@ fn a_later_drive_through_the_relined_stretch_updates_the_map() {
     let third = tmp.path().join("third");
     sim(&drive(12, 3, SECOND_DRIVE, RELINED), &third);
     localized_throughout(&third, "loc", &updated, 0.04);
+}
+
+/// Relocalization from targets: the second drive started with its position typed 3 m wrong
+/// (along the side roadway, towards the junction) and claimed to a centimetre. The saved map
+/// alone cannot tell (the side roadway's walls fit anywhere along it); the target beside the
+/// start, identified by its tag, disagrees sweep after sweep, and the vehicle is put where the
+/// targets say. Without targets the 3 m stay.
+#[test]
+fn a_start_typed_wrong_is_relocalized_by_the_targets() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let first = tmp.path().join("first");
+    sim(&Scenario::load("short-corridor").expect("builtin"), &first);
+    replay(&first, "out", None);
+    let saved = first.join("out");
+    let second = tmp.path().join("second");
+    sim(&second_drive(8, ""), &second);
+    let mut config: toml::Table = std::fs::read_to_string(second.join("config.toml"))
+        .expect("config")
+        .parse()
+        .expect("config is TOML");
+    let alignment = alignment_mut(&mut config);
+    assert_eq!(alignment["position_source"].as_str(), Some("configured"));
+    let p = alignment["position_m"].as_array_mut().expect("position_m");
+    let y = p[1].as_float().expect("y");
+    p[1] = (y - 3.0).into();
+    alignment.insert("position_sigma_m".into(), 0.01.into());
+    let text = config.to_string();
+    let s = replay_with(
+        &second,
+        "wrong",
+        Some(&saved),
+        "config-wrong.toml",
+        &text,
+        &[],
+    );
+    let t = &s["counters"]["localize_targets"];
+    let l = &s["counters"]["localize"];
+    eprintln!("wrong start: targets {t}\nlock {l}");
+    assert_eq!(t["relocalizations"], 1, "{t}");
+    let moved = t["relocalization_max_m"].as_f64().expect("moved");
+    assert!((moved - 3.0).abs() < 0.3, "relocalized by {moved:.2} m");
+    assert!(t["updates"].as_u64().unwrap() > 0, "{t}");
+    // Never locked at the wrong place: the disputed sweeps did not lock, the first lock
+    // came with the relocalization.
+    let t0 = outcomes(&second, "wrong")[0].0;
+    let first_lock = l["first_lock_s"].as_f64().expect("locked") - t0;
+    assert_eq!(l["unlocks"], 0, "{l}");
+    assert!(l["sweeps_position_uncertain"].as_u64().unwrap() >= 4, "{l}");
+    assert!(
+        (0.3..2.0).contains(&first_lock),
+        "first lock {first_lock:.2} s after the first sweep"
+    );
+    // After the relocalization (the first disagreeing sweeps and their confirmation: a
+    // second) the pose is on the truth and stays there.
+    let est = minenav::eval::read_tum(second.join("wrong/trajectory.tum")).expect("trajectory");
+    let e = common::eval(&common::truth(&second), &est);
+    let after: Vec<f64> = e
+        .truth
+        .t_ns
+        .iter()
+        .zip(&e.ape)
+        .filter(|(t, _)| **t as f64 * 1e-9 > t0 + 2.0)
+        .map(|(_, a)| *a)
+        .collect();
+    let after_max = after.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "wrong start: APE max {after_max:.4} m over {} poses after 2 s",
+        after.len()
+    );
+    assert!(
+        after.len() > 100 && after_max < 0.03,
+        "APE max {after_max:.4} m"
+    );
+
+    // The same start admitted to be rough (5 m): the first target sighting is a plain update.
+    alignment_mut(&mut config).insert("position_sigma_m".into(), 5.0.into());
+    let rough = config.to_string();
+    let s = replay_with(
+        &second,
+        "rough",
+        Some(&saved),
+        "config-rough.toml",
+        &rough,
+        &[],
+    );
+    let t = &s["counters"]["localize_targets"];
+    eprintln!(
+        "rough start: targets {t}\nlock {}",
+        s["counters"]["localize"]
+    );
+    assert_eq!(t["relocalizations"], 0, "{t}");
+    assert_eq!(s["counters"]["localize"]["unlocks"], 0);
+    let est = minenav::eval::read_tum(second.join("rough/trajectory.tum")).expect("trajectory");
+    let e = common::eval(&common::truth(&second), &est);
+    let late = e
+        .truth
+        .t_ns
+        .iter()
+        .zip(&e.ape)
+        .filter(|(t, _)| **t as f64 * 1e-9 > t0 + 2.0)
+        .map(|(_, a)| *a)
+        .fold(0.0, f64::max);
+    eprintln!("rough start: APE max {late:.4} m after 2 s");
+    assert!(late < 0.03, "rough start: APE max {late:.4} m after 2 s");
+
+    // Without targets, nothing tells the filter: the error stays.
+    replay_with(
+        &second,
+        "wrong-no-targets",
+        Some(&saved),
+        "config-wrong.toml",
+        &text,
+        &["targets"],
+    );
+    let ape = ape_max(&second, "wrong-no-targets");
+    eprintln!("wrong start, no targets: APE max {ape:.3} m");
+    assert!(ape > 2.0, "APE max {ape:.3} m without targets");
+}
+
+fn alignment_mut(config: &mut toml::Table) -> &mut toml::Table {
+    config["alignment"].as_table_mut().expect("[alignment]")
 }

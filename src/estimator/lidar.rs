@@ -17,6 +17,7 @@
 
 use super::map_lock::{LockChange, LockCounters, MapLock};
 use super::saved_map::SavedMap;
+use super::target_fix::{FixOutcome, TargetFix, TargetFixConfig, TargetFixCounters};
 use super::{LOG_LIDAR_ORDER, LOG_LIDAR_UNREGISTERED, Logged};
 use crate::config::Config;
 use crate::filter::{Eskf, UpdateOutcome};
@@ -307,6 +308,8 @@ struct Localizing {
     /// Its placement variances in G: rotation rad², translation m².
     rot_var: f64,
     trans_var: f64,
+    /// The targets' corrections, when targets are on.
+    targets: Option<TargetFix>,
 }
 
 impl LidarOdometry {
@@ -370,14 +373,44 @@ impl LidarOdometry {
     }
 
     /// Localizes on a saved map from now on: its points (in G) make the map, frozen.
-    pub fn localize_on(&mut self, points: &[Vector3<f64>], mode: &ModeConfig) {
+    /// With `targets`, the spheres seen (detection on, [`Self::detect_targets`]) and the tags
+    /// heard ([`Self::hear_tag`]) correct the pose, or relocalize it.
+    pub fn localize_on(
+        &mut self,
+        points: &[Vector3<f64>],
+        mode: &ModeConfig,
+        targets: Option<TargetFixConfig>,
+    ) {
         self.map.clear();
         self.localizing = Some(Localizing {
             saved: SavedMap::new(points, self.cfg.map_radius_m),
             lock: MapLock::new(mode),
             rot_var: mode.map_sigma_deg.to_radians().powi(2),
             trans_var: mode.map_sigma_m.powi(2),
+            targets: targets.map(TargetFix::new),
         });
+    }
+
+    /// Whether the tags heard go to the frontend (localizing with targets).
+    pub fn hears_tags(&self) -> bool {
+        self.localizing
+            .as_ref()
+            .is_some_and(|l| l.targets.is_some())
+    }
+
+    /// Localizing with targets: a tag heard at `t`, its target at `position_g`.
+    pub fn hear_tag(&mut self, t: TimeNs, id: u32, position_g: Vector3<f64>) {
+        if let Some(fix) = self.localizing.as_mut().and_then(|l| l.targets.as_mut()) {
+            fix.hear(t, id, position_g);
+        }
+    }
+
+    /// Localizing with targets: their counters.
+    pub fn target_fix_counters(&self) -> Option<&TargetFixCounters> {
+        self.localizing
+            .as_ref()
+            .and_then(|l| l.targets.as_ref())
+            .map(|t| &t.counters)
     }
 
     /// Localizing: whether the saved map holds the vehicle at `t`.
@@ -609,9 +642,21 @@ impl LidarOdometry {
             points: points.len(),
             ..RegistrationStats::default()
         };
+        let mut disputed = false;
         if let Some(l) = &mut self.localizing {
             if !f.map_fixed() {
                 f.fix_map(l.rot_var, l.trans_var);
+            }
+            // Before the registration: a relocalized pose is registered where it now is.
+            if let Some(targets) = &mut l.targets {
+                let spheres = sweep_spheres(&self.history, t_end, &sweep.spheres);
+                match targets.sweep(f, t_end, &spheres) {
+                    FixOutcome::Relocalized(_) => {
+                        l.lock.lose(t_end);
+                    }
+                    FixOutcome::Disputed => disputed = true,
+                    FixOutcome::None | FixOutcome::Updated => {}
+                }
             }
             l.saved.page(&mut self.map, &f.x.nav.p);
         }
@@ -696,7 +741,7 @@ impl LidarOdometry {
         if degenerate {
             self.counters.sweeps_degenerate += 1;
         }
-        self.track_lock(t_end, outcome, &stats);
+        self.track_lock(f, t_end, outcome, &stats, disputed);
         let keyframe =
             outcome.inserts() && self.localizing.is_none() && self.keyframe(f, t_end, &points);
         if self.collect || self.snapshot_budget.is_some() {
@@ -795,16 +840,34 @@ impl LidarOdometry {
     }
 
     /// Localizing: the sweep's part in the lock, and a log line when the lock changes.
-    fn track_lock(&mut self, t: TimeNs, outcome: SweepOutcome, stats: &RegistrationStats) {
+    /// `disputed`: the targets disagree with the pose (a relocalization waits).
+    fn track_lock(
+        &mut self,
+        f: &Eskf,
+        t: TimeNs,
+        outcome: SweepOutcome,
+        stats: &RegistrationStats,
+        disputed: bool,
+    ) {
         let Some(Localizing { lock, .. }) = &mut self.localizing else {
             return;
         };
         if outcome == SweepOutcome::Refused(Refusal::MapMismatch) {
             lock.mismatch();
         }
+        let registered = outcome == SweepOutcome::Updated;
+        let sigma =
+            f.p.fixed_view::<3, 3>(crate::filter::idx::P, crate::filter::idx::P)
+                .symmetric_eigenvalues()
+                .max()
+                .sqrt();
+        let known = sigma <= self.cfg.max_neighbour_distance_m / 3.0 && !disputed;
+        if registered && !known {
+            lock.position_uncertain();
+        }
         let fraction =
             (stats.returns > 0).then(|| stats.returns_matched as f64 / stats.returns as f64);
-        match lock.sweep(t, outcome == SweepOutcome::Updated, fraction) {
+        match lock.sweep(t, registered && known, fraction) {
             LockChange::Locked => tracing::info!(
                 "localizing: locked to the saved map at t = {:.1} s ({:.0} % of the sweep's returns on it)",
                 t as f64 * 1e-9,
@@ -826,13 +889,10 @@ impl LidarOdometry {
         if spheres.is_empty() {
             return;
         }
-        let mut centres: Vec<SweepPoint> = spheres.iter().map(|(p, _)| *p).collect();
-        let mut ignored = PointRejections::default();
-        self.history.deskew(t_end, &mut centres, &mut ignored);
         let (r, p) = (&f.x.nav.r, &f.x.nav.p);
-        for (c, (_, cov)) in centres.iter().zip(spheres) {
+        for (c, cov) in sweep_spheres(&self.history, t_end, spheres) {
             self.pending_spheres
-                .add(&(r * c.p + p), &(r * cov * r.transpose()));
+                .add(&(r * c + p), &(r * cov * r.transpose()));
         }
     }
 
@@ -879,4 +939,20 @@ impl LidarOdometry {
         self.pending_spheres.clear();
         true
     }
+}
+
+/// A sweep's sphere detections deskewed to its end like its points: centres in I at `t_end`,
+/// with their covariances (a detection outside the pose history is left out).
+fn sweep_spheres(
+    history: &PoseHistory,
+    t_end: TimeNs,
+    spheres: &[(SweepPoint, Matrix3<f64>)],
+) -> Vec<(Vector3<f64>, Matrix3<f64>)> {
+    spheres
+        .iter()
+        .filter_map(|(c, cov)| {
+            let (r, p) = history.relative(c.t, t_end)?;
+            Some((r * c.p + p, r * cov * r.transpose()))
+        })
+        .collect()
 }

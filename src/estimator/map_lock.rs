@@ -6,7 +6,11 @@
 //! long roadway shows outnumbers the walls beside the vehicle, and a changed stretch all
 //! around the vehicle still looks like a match). The pose stays locked for `unlock_after_s` after
 //! the last locked sweep; then it is unlocked (counted, logged: "the map does not match here")
-//! and the next locked sweep re-locks it (counted, logged).
+//! and the next locked sweep re-locks it (counted, logged). A sweep locks only while the
+//! filter knows its position to a third of the registration's reach
+//! (`max_neighbour_distance_m`) and the targets do not dispute it (`target_fix`): farther off,
+//! the sweep may fit the wrong stretch of a roadway that looks the same every metre, and the
+//! map explaining it says nothing about where it is.
 
 use crate::localize::ModeConfig;
 use crate::sensors::TimeNs;
@@ -19,6 +23,10 @@ pub struct LockCounters {
     pub sweeps_locked: u64,
     /// Sweeps the map explained too little of (not used).
     pub sweeps_mismatch: u64,
+    /// Sweeps registered while the filter's position was too uncertain to say which stretch of
+    /// the map they fitted (a roadway looks the same every metre), or disputed by the targets
+    /// (a relocalization waiting for its confirmation): used, not locked.
+    pub sweeps_position_uncertain: u64,
     /// Times the lock was lost, and regained after a loss.
     pub unlocks: u64,
     pub relocks: u64,
@@ -90,6 +98,18 @@ impl MapLock {
             }
         }
         self.tick(t)
+    }
+
+    /// The pose was moved (relocalized): what the map held it to no longer stands; the next
+    /// locked sweep locks again.
+    pub fn lose(&mut self, t: TimeNs) -> LockChange {
+        self.last_locked = None;
+        self.tick(t)
+    }
+
+    /// Counts a sweep registered while the position was too uncertain, or disputed, to lock.
+    pub fn position_uncertain(&mut self) {
+        self.counters.sweeps_position_uncertain += 1;
     }
 
     /// Counts a sweep the map explained too little of.

@@ -21,6 +21,7 @@ mod alignment;
 pub mod lidar;
 pub mod map_lock;
 pub mod saved_map;
+pub mod target_fix;
 mod wheel;
 
 use crate::backend::{BackendInput, GnssObservation};
@@ -124,6 +125,9 @@ pub struct Counters {
     /// Localizing: the lock to the saved map.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub localize: Option<map_lock::LockCounters>,
+    /// Localizing with targets: their corrections and relocalizations.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub localize_targets: Option<target_fix::TargetFixCounters>,
 }
 
 /// Where the start position came from (replay's summary.json).
@@ -233,7 +237,18 @@ impl Estimator {
                 dir.display(),
                 points.len()
             );
-            l.localize_on(&points, &cfg.mode);
+            // Localizing, the spheres and tags go to the frontend (no backend runs).
+            let targets = cfg.enable.targets.then(|| target_fix::TargetFixConfig {
+                window_ns: (cfg.backend.beacon_window_s * 1e9) as i64,
+                gate_chi2: cfg.backend.target_gate_chi2,
+                association_gate_m: cfg.target_detection.association_gate_m,
+                survey_sigma_m: cfg.target_detection.survey_sigma_m,
+                merge_m: 2.0 * target_radius(cfg),
+            });
+            if targets.is_some() {
+                l.detect_targets(cfg.target_detection.clone(), target_radius(cfg));
+            }
+            l.localize_on(&points, &cfg.mode, targets);
         }
         Ok(Self {
             gate: WheelGate::new(cfg)?,
@@ -249,11 +264,7 @@ impl Estimator {
             lidar,
             counters: Counters::default(),
             start: None,
-            target_radius: if cfg.targets.is_empty() {
-                0.15
-            } else {
-                cfg.targets.iter().map(|t| t.radius_m).sum::<f64>() / cfg.targets.len() as f64
-            },
+            target_radius: target_radius(cfg),
             provisional_poses: false,
             backend_sink: None,
             logged: Logged::default(),
@@ -334,6 +345,7 @@ impl Estimator {
         if let Some(l) = &self.lidar {
             c.lidar = l.counters().clone();
             c.localize = l.lock_counters().cloned();
+            c.localize_targets = l.target_fix_counters().cloned();
         }
         c
     }
@@ -744,7 +756,12 @@ impl Estimator {
             });
             return;
         }
-        if !self.targets_wanted() || !matches!(self.phase, Phase::Aligning(_)) {
+        // Localizing, the frontend hears the tags from the start: those of the static period
+        // are in range for its first sweeps.
+        let localizing =
+            self.cfg.enable.targets && self.lidar.as_ref().is_some_and(|l| l.hears_tags());
+        let for_alignment = self.targets_wanted() && matches!(self.phase, Phase::Aligning(_));
+        if !(localizing || for_alignment) {
             self.counters.beacons_unused += 1;
             return;
         }
@@ -755,7 +772,10 @@ impl Estimator {
             &mut self.counters,
             &mut self.logged,
         );
-        if let Phase::Aligning(a) = &mut self.phase {
+        if localizing && let Some(l) = &mut self.lidar {
+            l.hear_tag(b.t, b.id, q);
+        }
+        if for_alignment && let Phase::Aligning(a) = &mut self.phase {
             a.add_tag(b, q);
         }
     }
@@ -917,4 +937,13 @@ pub(crate) fn estimate_of(f: &Eskf, s: &ImuSample, status: u32) -> PoseEstimate 
 
 fn pose_of(p: &Vector3<f64>, r: &Matrix3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(*p), UnitQuaternion::from_matrix(r))
+}
+
+/// The radius the detector fits: the surveyed targets' mean, 0.15 m without a survey.
+fn target_radius(cfg: &Config) -> f64 {
+    if cfg.targets.is_empty() {
+        0.15
+    } else {
+        cfg.targets.iter().map(|t| t.radius_m).sum::<f64>() / cfg.targets.len() as f64
+    }
 }

@@ -455,6 +455,22 @@ impl Eskf {
         self.last_good = (self.x, self.p);
     }
 
+    /// Puts the vehicle at `p` (in G) with position covariance `cov`, uncorrelated with the
+    /// rest of the state (a relocalization: the position the filter had is what was wrong;
+    /// its attitude, velocity and biases stay).
+    pub fn relocate(&mut self, p: Vector3<f64>, cov: Matrix3<f64>) {
+        self.x.nav.p = p;
+        let zero = SMatrix::<f64, 3, N>::zeros();
+        self.p.fixed_rows_mut::<3>(idx::P).copy_from(&zero);
+        self.p
+            .fixed_columns_mut::<3>(idx::P)
+            .copy_from(&zero.transpose());
+        self.p
+            .fixed_view_mut::<3, 3>(idx::P, idx::P)
+            .copy_from(&((cov + cov.transpose()) * 0.5));
+        self.last_good = (self.x, self.p);
+    }
+
     /// Whether [`Self::fix_map`] holds.
     pub fn map_fixed(&self) -> bool {
         self.map_fixed

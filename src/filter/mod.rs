@@ -1,10 +1,11 @@
 //! The error-state Kalman filter (iESKF) of the frontend: nominal state and its error state,
 //! propagation by the INS, and the generic iterated update that every measurement model
-//! (wheels, zero velocity, and later the LiDAR) plugs into.
+//! (wheels, zero velocity, target sightings, the LiDAR) plugs into.
 
 pub mod alignment;
 pub mod eskf;
 pub mod state;
+pub mod target;
 pub mod wheel;
 pub mod zupt;
 
