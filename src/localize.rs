@@ -51,6 +51,8 @@ pub struct ModeConfig {
     /// 1σ of the saved map's own placement in G: translation, m, and rotation, degrees.
     pub map_sigma_m: f64,
     pub map_sigma_deg: f64,
+    /// The saved map is loaded one point per voxel of this size, m.
+    pub map_voxel_m: f64,
 }
 
 impl Default for ModeConfig {
@@ -68,6 +70,14 @@ impl Default for ModeConfig {
             // targets by the backend to about its targets' sphere fit (1-2 cm).
             map_sigma_m: 0.02,
             map_sigma_deg: 0.02,
+            // The registration scans every point of the seven voxels about each query, so its
+            // time grows with the map's fill: the global map's 0.1 m grid fills the frontend's
+            // voxels to their cap, more than a mapping frontend's own map holds, and its sweeps
+            // cost more than mapping's. Coarser is faster until a plane's `plane_neighbours`
+            // no longer lie within a third of `max_neighbour_distance_m`: spacing
+            // (1 m / 3)·√(π / 5) = 0.26 m at the defaults; at 0.5 m the error grows. Measured:
+            // `python3 benches/localize.py` (mapping and localizing sweep times side by side).
+            map_voxel_m: 0.3,
         }
     }
 }
@@ -87,6 +97,7 @@ impl ModeConfig {
             ("unlock_after_s", self.unlock_after_s),
             ("map_sigma_m", self.map_sigma_m),
             ("map_sigma_deg", self.map_sigma_deg),
+            ("map_voxel_m", self.map_voxel_m),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 out.push((k, "must be a positive number".into()));
@@ -110,7 +121,7 @@ pub fn map_source(cfg: &Config) -> Result<PathBuf> {
     }
 }
 
-/// The saved map's points in G, one per `[map] voxel_m`, from `dir`: a state directory's map
+/// The saved map's points in G, one per `[mode] map_voxel_m`, from `dir`: a state directory's map
 /// (its inputs run through the config's backend) or a replay's output directory.
 pub fn saved_map_points(dir: &Path, cfg: &Config) -> Result<Vec<Vector3<f64>>> {
     let run = if run_map::map_dir(dir).is_some() {
@@ -127,7 +138,7 @@ pub fn saved_map_points(dir: &Path, cfg: &Config) -> Result<Vec<Vector3<f64>>> {
         );
         r
     };
-    let map = GlobalMap::build(run.clouds, &run.poses, cfg.map.voxel_m)
+    let map = GlobalMap::build(run.clouds, &run.poses, cfg.mode.map_voxel_m)
         .with_context(|| format!("cannot build the saved map of {}", dir.display()))?;
     let points: Vec<Vector3<f64>> = map
         .points()
