@@ -125,8 +125,24 @@ fn localized_throughout(dir: &Path, name: &str, map: &Path, ape_m: f64) -> serde
 }
 
 fn ape_max(dir: &Path, name: &str) -> f64 {
+    ape_after(dir, name, f64::INFINITY).0
+}
+
+/// The APE of `dir/name` against the truth: its max over the whole drive, and the number and
+/// the max of the poses after `t_s` (s).
+fn ape_after(dir: &Path, name: &str, t_s: f64) -> (f64, usize, f64) {
     let est = minenav::eval::read_tum(dir.join(name).join("trajectory.tum")).expect("trajectory");
-    common::eval(&common::truth(dir), &est).ape_stats.max
+    let e = common::eval(&common::truth(dir), &est);
+    let after: Vec<f64> = e
+        .truth
+        .t_ns
+        .iter()
+        .zip(&e.ape)
+        .filter(|(t, _)| **t as f64 * 1e-9 > t_s)
+        .map(|(_, a)| *a)
+        .collect();
+    let after_max = after.iter().cloned().fold(0.0, f64::max);
+    (e.ape_stats.max, after.len(), after_max)
 }
 
 /// Published statuses (`published.tum` has none): the degeneracy log's outcomes per sweep.
@@ -274,25 +290,11 @@ fn a_second_drive_localizes_on_the_saved_map_and_a_relined_roadway_unlocks_it() 
     );
     // On INS and wheels through it (the wheels' scale error is the simulator's 0.4 %: 8 cm
     // over the 20 m), then held to the map again: back on the truth past it.
-    let est = minenav::eval::read_tum(changed.join("loc/trajectory.tum")).expect("trajectory");
-    let e = common::eval(&common::truth(&changed), &est);
-    let ape = e.ape_stats.max;
+    let (ape, past, past_max) = ape_after(&changed, "loc", last_refused + 3.0);
     assert!(ape < 0.1, "APE max {ape:.4} m through the relined roadway");
-    let past: Vec<f64> = e
-        .truth
-        .t_ns
-        .iter()
-        .zip(&e.ape)
-        .filter(|(t, _)| **t as f64 * 1e-9 > last_refused + 3.0)
-        .map(|(_, a)| *a)
-        .collect();
-    let past_max = past.iter().cloned().fold(0.0, f64::max);
-    eprintln!(
-        "relined: APE max {ape:.4} m; {} poses past it, max {past_max:.4} m",
-        past.len()
-    );
+    eprintln!("relined: APE max {ape:.4} m; {past} poses past it, max {past_max:.4} m");
     assert!(
-        past.len() > 100 && past_max < 0.03,
+        past > 100 && past_max < 0.03,
         "APE max {past_max:.4} m past the relined stretch"
     );
 }
@@ -451,25 +453,9 @@ fn a_start_typed_wrong_is_relocalized_by_the_targets() {
     );
     // After the relocalization (the first disagreeing sweeps and their confirmation: a
     // second) the pose is on the truth and stays there.
-    let est = minenav::eval::read_tum(second.join("wrong/trajectory.tum")).expect("trajectory");
-    let e = common::eval(&common::truth(&second), &est);
-    let after: Vec<f64> = e
-        .truth
-        .t_ns
-        .iter()
-        .zip(&e.ape)
-        .filter(|(t, _)| **t as f64 * 1e-9 > t0 + 2.0)
-        .map(|(_, a)| *a)
-        .collect();
-    let after_max = after.iter().cloned().fold(0.0, f64::max);
-    eprintln!(
-        "wrong start: APE max {after_max:.4} m over {} poses after 2 s",
-        after.len()
-    );
-    assert!(
-        after.len() > 100 && after_max < 0.03,
-        "APE max {after_max:.4} m"
-    );
+    let (_, after, after_max) = ape_after(&second, "wrong", t0 + 2.0);
+    eprintln!("wrong start: APE max {after_max:.4} m over {after} poses after 2 s");
+    assert!(after > 100 && after_max < 0.03, "APE max {after_max:.4} m");
 
     // The same start admitted to be rough (5 m): the first target sighting is a plain update.
     alignment_mut(&mut config).insert("position_sigma_m".into(), 5.0.into());
@@ -489,16 +475,7 @@ fn a_start_typed_wrong_is_relocalized_by_the_targets() {
     );
     assert_eq!(t["relocalizations"], 0, "{t}");
     assert_eq!(s["counters"]["localize"]["unlocks"], 0);
-    let est = minenav::eval::read_tum(second.join("rough/trajectory.tum")).expect("trajectory");
-    let e = common::eval(&common::truth(&second), &est);
-    let late = e
-        .truth
-        .t_ns
-        .iter()
-        .zip(&e.ape)
-        .filter(|(t, _)| **t as f64 * 1e-9 > t0 + 2.0)
-        .map(|(_, a)| *a)
-        .fold(0.0, f64::max);
+    let (_, _, late) = ape_after(&second, "rough", t0 + 2.0);
     eprintln!("rough start: APE max {late:.4} m after 2 s");
     assert!(late < 0.03, "rough start: APE max {late:.4} m after 2 s");
 

@@ -238,15 +238,16 @@ impl Estimator {
                 points.len()
             );
             // Localizing, the spheres and tags go to the frontend (no backend runs).
+            let radius = target_radius(cfg);
             let targets = cfg.enable.targets.then(|| target_fix::TargetFixConfig {
                 window_ns: (cfg.backend.beacon_window_s * 1e9) as i64,
                 gate_chi2: cfg.backend.target_gate_chi2,
                 association_gate_m: cfg.target_detection.association_gate_m,
                 survey_sigma_m: cfg.target_detection.survey_sigma_m,
-                merge_m: 2.0 * target_radius(cfg),
+                merge_m: 2.0 * radius,
             });
             if targets.is_some() {
-                l.detect_targets(cfg.target_detection.clone(), target_radius(cfg));
+                l.detect_targets(cfg.target_detection.clone(), radius);
             }
             l.localize_on(&points, &cfg.mode, targets);
         }
@@ -758,8 +759,7 @@ impl Estimator {
         }
         // Localizing, the frontend hears the tags from the start: those of the static period
         // are in range for its first sweeps.
-        let localizing =
-            self.cfg.enable.targets && self.lidar.as_ref().is_some_and(|l| l.hears_tags());
+        let localizing = self.lidar.as_ref().is_some_and(|l| l.hears_tags());
         let for_alignment = self.targets_wanted() && matches!(self.phase, Phase::Aligning(_));
         if !(localizing || for_alignment) {
             self.counters.beacons_unused += 1;

@@ -8,7 +8,7 @@
 //! and no sphere fits any — the filter is confidently somewhere else: a start typed wrong, a
 //! lock onto the wrong stretch of a uniform roadway — the spheres and tags alone, with the
 //! filter's attitude, give the position (`start_from_targets`, the start's rule: unambiguous or
-//! nothing); when `confirm_sweeps` sweeps in a row give the same correction (within the
+//! nothing); when [`CONFIRM_SWEEPS`] sweeps in a row give the same correction (within the
 //! association gate), the vehicle is put there (relocalized), counted and logged. One sweep
 //! never moves it: a decoy seen once, or a tag heard past a wall, must not.
 
@@ -103,11 +103,7 @@ impl TargetFix {
         for (c, cov) in spheres {
             merged.add(c, cov);
         }
-        let spheres: Vec<(Vector3<f64>, Matrix3<f64>)> = merged
-            .sightings()
-            .iter()
-            .map(|s| (s.centre, s.covariance))
-            .collect();
+        let spheres = merged.sightings();
         if spheres.is_empty() {
             return FixOutcome::None;
         }
@@ -119,9 +115,9 @@ impl TargetFix {
         let tags: Vec<HeardTag> = self.tags.iter().map(|(_, h)| *h).collect();
         let models: Vec<TargetSighting> = spheres
             .iter()
-            .map(|(c, cov)| TargetSighting {
-                centre_i: *c,
-                covariance_i: *cov,
+            .map(|s| TargetSighting {
+                centre_i: s.centre,
+                covariance_i: s.covariance,
                 target_g: Vector3::zeros(),
                 survey_sigma_m: self.cfg.survey_sigma_m,
             })
@@ -138,7 +134,7 @@ impl TargetFix {
             .collect();
         let mut updated = false;
         let mut disagreeing = Vec::new();
-        for ((mut m, outcome), (c, cov)) in models
+        for ((mut m, outcome), s) in models
             .into_iter()
             .zip(identify(&predicted, &tags, self.cfg.gate_chi2))
             .zip(&spheres)
@@ -162,11 +158,7 @@ impl TargetFix {
                 Outcome::Untagged => self.counters.spheres_untagged += 1,
                 Outcome::Disagrees { .. } => {
                     self.counters.spheres_disagreeing += 1;
-                    disagreeing.push(Sighting {
-                        centre: *c,
-                        covariance: *cov,
-                        scans: 1,
-                    });
+                    disagreeing.push(*s);
                 }
             }
         }
