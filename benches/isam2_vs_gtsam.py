@@ -5,13 +5,15 @@ the same order of arrival, an update after every node and the newest pose read a
 
 Usage (from the repository root):
     python3 benches/isam2_vs_gtsam.py [--bin BENCH] [--nodes 3000 10000 30000] [--wrong-loops 0.1 0.3]
+        [--marginal] [--budget-ms MS]
 
 BENCH is the built `pose_graph_incremental` bench binary (default: `cargo bench --bench
 pose_graph_incremental --no-run` builds it and the script finds it). For each size the bench runs
 once, writing its events (node guesses, factors, updates, the truth and its final estimate); this
 script replays them in GTSAM's ISAM2 (PyPI `gtsam`, default ISAM2Params; node 0 held by a prior
 of 1e-6 m / rad, our graph fixes it), times `update` + `calculateEstimatePose3(newest)`, and
-evaluates both final estimates with the same GTSAM factor graph (0.5 Σ rᵀΩr, the prior left out).
+evaluates both final estimates with the same GTSAM factor graph (0.5 Σ rᵀΩr, the prior left out)
+beside the batch optimum of that graph (`batch_optimum_error`: GTSAM's LM run to convergence).
 `--wrong-loops F` runs the robust comparison: F of the loops replaced by wrong ones; ours under
 Geman-McClure with GNC, GTSAM without a robust kernel and with a Cauchy kernel of the same scale.
 """
@@ -118,6 +120,18 @@ def replay(steps, loop_kernel):
     return isam.calculateEstimate(), plain, events, evaluation
 
 
+def batch_optimum(evaluation, first, start):
+    """The error both incremental solvers approach: GTSAM's batch LM run to convergence from
+    ISAM2's final estimate, node 0 held as in the replay."""
+    g = gtsam.NonlinearFactorGraph(evaluation)
+    g.add(gtsam.PriorFactorPose3(0, first, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    p = gtsam.LevenbergMarquardtParams()
+    p.setRelativeErrorTol(1e-10)
+    p.setAbsoluteErrorTol(1e-10)
+    p.setMaxIterations(100)
+    return evaluation.error(gtsam.LevenbergMarquardtOptimizer(g, start, p).optimize())
+
+
 def stats(v):
     v = sorted(v)
     pct = lambda p: v[round((len(v) - 1) * p)]
@@ -135,6 +149,7 @@ def main():
     ap.add_argument("--nodes", type=int, nargs="*", default=[3000, 10000, 30000])
     ap.add_argument("--wrong-loops", type=float, nargs="*", default=[])
     ap.add_argument("--marginal", action="store_true", help="ours with the newest marginal on")
+    ap.add_argument("--budget-ms", type=float, help="our time budget per update")
     a = ap.parse_args()
     binary = a.bin or find_bench()
     runs = [(n, 0.0) for n in a.nodes] if not a.wrong_loops else [(n, w) for n in a.nodes for w in a.wrong_loops]
@@ -146,6 +161,8 @@ def main():
                 cmd += ["--wrong-loops", str(wrong)]
             if a.marginal:
                 cmd += ["--marginal"]
+            if a.budget_ms:
+                cmd += ["--budget-ms", str(a.budget_ms)]
             ours = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
             steps, truth, our_est = parse(ev)
         kernels = ["none", "cauchy"] if wrong else ["none"]
@@ -162,6 +179,8 @@ def main():
                 "ape_m": ape(est, truth, lambda e, k: e.atPose3(k)),
             }
             result["ours_final_error_gtsam_eval"] = evaluation.error(ours_values)
+        if not wrong:
+            result["batch_optimum_error"] = batch_optimum(evaluation, truth[0], est)
         result["python_peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(json.dumps(result))
         sys.stdout.flush()

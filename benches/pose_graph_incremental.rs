@@ -7,13 +7,14 @@
 //! relative difference from the batch inverse.
 //!
 //! `cargo bench --bench pose_graph_incremental -- [--nodes N] [--wrong-loops F] [--marginal]
-//!  [--events FILE]`
+//!  [--budget-ms MS] [--events FILE]`
 //!
 //! `--wrong-loops F` replaces that fraction of the loops by wrong ones (random pairs, a few metres
 //! and tenths of a radian off) and puts every loop under Geman-McClure with GNC; the JSON then
-//! carries the APE against the truth and the largest weight of a wrong loop. `--events FILE`
-//! writes the run (nodes with the guess given, factors, updates, the truth and the final
-//! estimate) for `benches/isam2_vs_gtsam.py` to replay in GTSAM's ISAM2.
+//! carries the APE against the truth and the largest weight of a wrong loop. `--budget-ms MS`
+//! sets the solver's time budget per update (GNC's continuation then runs over several
+//! updates). `--events FILE` writes the run (nodes with the guess given, factors, updates, the
+//! truth and the final estimate) for `benches/isam2_vs_gtsam.py` to replay in GTSAM's ISAM2.
 
 use minenav::graph::{Factor, Kernel, NodeId, Pose, PoseGraph, SolverParams, Update};
 use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
@@ -79,6 +80,7 @@ struct Args {
     nodes: usize,
     wrong: f64,
     marginal: bool,
+    budget_ms: Option<f64>,
     events: Option<std::path::PathBuf>,
 }
 
@@ -87,6 +89,7 @@ fn args() -> Args {
         nodes: 3000,
         wrong: 0.0,
         marginal: false,
+        budget_ms: None,
         events: None,
     };
     let mut it = std::env::args().skip(1);
@@ -100,6 +103,13 @@ fn args() -> Args {
                     .expect("--wrong-loops F")
             }
             "--marginal" => a.marginal = true,
+            "--budget-ms" => {
+                a.budget_ms = Some(
+                    it.next()
+                        .and_then(|v| v.parse().ok())
+                        .expect("--budget-ms MS"),
+                )
+            }
             "--events" => a.events = Some(it.next().expect("--events FILE").into()),
             _ => {} // cargo bench's own flags (--bench)
         }
@@ -141,6 +151,9 @@ fn main() {
     };
     let mut params = SolverParams::default();
     params.incremental.newest_marginal = a.marginal;
+    params.incremental.time_budget = a
+        .budget_ms
+        .map(|ms| std::time::Duration::from_secs_f64(ms * 1e-3));
     let mut ev = String::new();
     let mut g = PoseGraph::new();
     g.add_node(truth(0)).unwrap();

@@ -187,6 +187,53 @@ fn default_parameters_track_batch_on_a_chain_with_loops() {
     assert!(max_diff(&g, &b) < 1e-2);
 }
 
+/// The backend's shape at default parameters: a long chain of keyframes, a loop every lap, a
+/// surveyed target every 50 keyframes, one update per keyframe. Wildfire that stops at each
+/// variable whose own step moved little (this tree has one variable per node) left the final
+/// error some percent above the optimum; steps below the threshold must add up instead.
+#[test]
+fn default_parameters_end_at_the_batch_optimum_on_a_long_chain_with_loops_and_targets() {
+    const LAP: usize = 150;
+    let lap = |k: usize| {
+        let a = std::f64::consts::TAU * k as f64 / LAP as f64;
+        Pose::from_parts(
+            Vector3::new(25.0 * a.cos(), 25.0 * a.sin(), 0.5 * k as f64 / LAP as f64).into(),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, a + 1.57)),
+        )
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut g = PoseGraph::new();
+    g.add_node(lap(0)).unwrap();
+    g.fix(NodeId(0)).unwrap();
+    let params = SolverParams::default();
+    for k in 1..1200 {
+        let z = lap(k - 1).inverse() * lap(k) * noise(&mut rng, 0.02, 0.002);
+        let guess = g.pose(NodeId(k - 1)).unwrap() * z;
+        g.add_node(guess).unwrap();
+        let f = Factor::between(NodeId(k - 1), NodeId(k), z, info(0.02, 0.002));
+        g.add_factor(f).unwrap();
+        if k % LAP == 0 {
+            let zl = lap(k - LAP).inverse() * lap(k) * noise(&mut rng, 0.02, 0.002);
+            let f = Factor::between(NodeId(k - LAP), NodeId(k), zl, info(0.02, 0.002));
+            g.add_factor(f).unwrap();
+        }
+        if k % 50 == 0 {
+            let p = lap(k).translation.vector
+                + Vector3::from_fn(|_, _| rng.random::<f64>() - 0.5) * 0.1;
+            let f = Factor::position(NodeId(k), Vector3::zeros(), p, Matrix3::identity() * 400.0);
+            g.add_factor(f).unwrap();
+        }
+        ok(g.update(&params));
+    }
+    let b = batch_of(&g, g.poses());
+    let (ei, eb) = (g.error(), b.error());
+    assert!(
+        ei <= eb * 1.001,
+        "incremental error {ei} vs the batch optimum {eb} (+{:.3} %)",
+        100.0 * (ei / eb - 1.0)
+    );
+}
+
 #[test]
 fn removing_a_factor_restores_the_solution_without_it() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);

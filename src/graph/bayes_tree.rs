@@ -13,6 +13,7 @@
 //! from V to the root.
 
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
+use std::sync::Arc;
 
 /// One variable's conditional and the factor its elimination passed up.
 #[derive(Clone, Debug)]
@@ -27,8 +28,9 @@ pub struct Conditional {
     /// `6 × 6|sep|`, one 6-column block per separator node, in `sep`'s order.
     pub r_js: DMatrix<f64>,
     pub d: Vector6<f64>,
-    /// The passed-up Hessian factor on `sep` (blocks in `sep`'s order).
-    pub cached_h: DMatrix<f64>,
+    /// The passed-up Hessian factor on `sep` (blocks in `sep`'s order), shared with the factor
+    /// handed to the parent: over a wide separator it is the largest matrix here.
+    pub cached_h: Arc<DMatrix<f64>>,
     pub cached_g: DVector<f64>,
 }
 
@@ -36,7 +38,7 @@ pub struct Conditional {
 #[derive(Clone, Debug)]
 pub struct HessianFactor {
     pub vars: Vec<u32>,
-    pub h: DMatrix<f64>,
+    pub h: Arc<DMatrix<f64>>,
     pub g: DVector<f64>,
 }
 
@@ -102,22 +104,30 @@ impl BayesTree {
             let k = 6 * (1 + sep.len());
             let mut h = DMatrix::<f64>::zeros(k, k);
             let mut g = DVector::<f64>::zeros(k);
-            let slot = |v: u32| {
-                if v == j {
-                    0
-                } else {
-                    6 * (1 + sep.iter().position(|&s| s == v).expect("in sep"))
-                }
-            };
+            // Each node's row in h: j first, then the separator (a passed-up factor can span
+            // hundreds of nodes, so no linear search per node).
+            let slot: std::collections::HashMap<u32, usize> = std::iter::once(j)
+                .chain(sep.iter().copied())
+                .enumerate()
+                .map(|(i, v)| (v, 6 * i))
+                .collect();
             for f in &here {
-                let at: Vec<usize> = f.vars.iter().map(|&v| slot(v)).collect();
+                let at: Vec<usize> = f.vars.iter().map(|v| slot[v]).collect();
                 for (a, &pa) in at.iter().enumerate() {
                     let mut gv = g.rows_mut(pa, 6);
                     gv += f.g.rows(6 * a, 6);
-                    for (b, &pb) in at.iter().enumerate() {
-                        let blk = f.h.view((6 * a, 6 * b), (6, 6));
-                        let mut dst = h.view_mut((pa, pb), (6, 6));
-                        dst += blk;
+                }
+                // Column by column on the column-major storage: 6-element runs, no strides.
+                let m = f.h.nrows();
+                let (src, dst) = (f.h.as_slice(), h.as_mut_slice());
+                for (b, &pb) in at.iter().enumerate() {
+                    for c in 0..6 {
+                        let (sc, dc) = ((6 * b + c) * m, (pb + c) * k);
+                        for (a, &pa) in at.iter().enumerate() {
+                            let from = &src[sc + 6 * a..sc + 6 * a + 6];
+                            let to = &mut dst[dc + pa..dc + pa + 6];
+                            to.iter_mut().zip(from).for_each(|(t, f)| *t += f);
+                        }
                     }
                 }
             }
@@ -132,13 +142,21 @@ impl BayesTree {
             let d = -l
                 .solve_lower_triangular(&g_j)
                 .ok_or(NotPositiveDefiniteAt(j))?;
-            let cached_h = h.view((6, 6), (s, s)) - r_js.transpose() * &r_js;
+            // H_ss − R_jsᵀ R_js: the columns of H_ss copied out whole, then one GEMM in place.
+            let mut hss = Vec::with_capacity(s * s);
+            for c in 0..s {
+                let at = (6 + c) * k + 6;
+                hss.extend_from_slice(&h.as_slice()[at..at + s]);
+            }
+            let mut cached_h = DMatrix::from_vec(s, s, hss);
+            cached_h.gemm(-1.0, &r_js.transpose(), &r_js, 1.0);
+            let cached_h = Arc::new(cached_h);
             let cached_g =
                 g.rows(6, s) + r_js.transpose() * DVector::from_column_slice(d.as_slice());
             if !sep.is_empty() {
                 let f = HessianFactor {
                     vars: sep.clone(),
-                    h: cached_h.clone(),
+                    h: Arc::clone(&cached_h),
                     g: cached_g.clone(),
                 };
                 bucket[pos[&sep[0]]].push(f);
@@ -274,7 +292,7 @@ mod tests {
             }
             factors.push(HessianFactor {
                 vars: vec![a, b],
-                h,
+                h: Arc::new(h),
                 g,
             });
         }
@@ -317,7 +335,7 @@ mod tests {
     fn an_indefinite_block_is_reported_with_its_node() {
         let f = HessianFactor {
             vars: vec![7],
-            h: -DMatrix::identity(6, 6),
+            h: Arc::new(-DMatrix::identity(6, 6)),
             g: DVector::zeros(6),
         };
         let mut tree = BayesTree::default();

@@ -40,12 +40,17 @@ pub struct IncrementalParams {
     pub relinearize_threshold: f64,
     /// Check for relinearisation every this many updates (GTSAM: 10).
     pub relinearize_skip: usize,
-    /// Back-substitute into a subtree only when a separator variable moved more than this
-    /// (GTSAM's `wildfireThreshold`: 0.001).
+    /// Back-substitute into a subtree only when a separator variable has moved more than this
+    /// (`|Δ|∞`, rad or m) since the subtree was last solved. GTSAM's `wildfireThreshold` is
+    /// 0.001, checked per clique: a clique holds a run of a chain's variables and all of it is
+    /// solved when any of them moved. This tree has one variable per node, so the same value
+    /// stops the back-substitution sooner and leaves more of the graph at stale steps; 1e-4
+    /// (0.1 mm, 0.1 mrad, an order below what a keyframe's pose is known to) keeps the final
+    /// error at the batch optimum's (`python3 benches/isam2_vs_gtsam.py` prints both).
     pub wildfire_threshold: f64,
     /// After a GNC continuation the update keeps relinearising down to this `|Δ|∞` (rad or m):
     /// the continuation moves the graph by more than one linearisation can follow. Ours (GTSAM
-    /// has no GNC); set to the wildfire threshold.
+    /// has no GNC): 0.001, GTSAM's wildfire threshold.
     pub gnc_relinearize_threshold: f64,
     /// Relinearise-and-solve passes per update (GTSAM: 1, one Gauss-Newton step). More passes
     /// stop early once no variable reaches the relinearisation threshold.
@@ -66,7 +71,7 @@ impl Default for IncrementalParams {
         Self {
             relinearize_threshold: 0.1,
             relinearize_skip: 10,
-            wildfire_threshold: 0.001,
+            wildfire_threshold: 1e-4,
             gnc_relinearize_threshold: 0.001,
             iterations: 1,
             time_budget: None,
@@ -116,6 +121,10 @@ pub struct Incremental {
     pub tree: BayesTree,
     theta: Vec<Pose>,
     delta: Vec<Vector6<f64>>,
+    /// Per variable: its step when its children were last solved (the value their
+    /// back-substitution used). Wildfire compares a new step with this, not with the previous
+    /// one, so changes below the threshold add up until they reach it.
+    delta_sent: Vec<Vector6<f64>>,
     is_var: Vec<bool>,
     /// Per factor: its Hessian factor at θ (over its variable nodes) once incorporated.
     lin: Vec<Option<HessianFactor>>,
@@ -174,6 +183,7 @@ impl Incremental {
         let old = self.theta.len();
         self.theta.extend_from_slice(&poses[old..]);
         self.delta.resize(n_nodes, Vector6::zeros());
+        self.delta_sent.resize(n_nodes, Vector6::zeros());
         self.is_var.resize(n_nodes, false);
         self.var_factors.resize_with(n_nodes, Vec::new);
         self.lin.resize_with(n_factors, || None);
@@ -186,6 +196,9 @@ impl Incremental {
         self.tree.clear();
         self.theta.copy_from_slice(&g.poses);
         self.delta.iter_mut().for_each(|d| *d = Vector6::zeros());
+        self.delta_sent
+            .iter_mut()
+            .for_each(|d| *d = Vector6::zeros());
         self.is_var.iter_mut().for_each(|v| *v = false);
         self.lin.iter_mut().for_each(|l| *l = None);
         self.incorporated.iter_mut().for_each(|v| *v = false);
@@ -239,7 +252,11 @@ fn hessian(f: &Factor, kernel: Kernel, theta: &[Pose], fixed: &[bool]) -> Option
             h.view_mut((6 * p, 6 * q), (6, 6)).copy_from(&(jt * jb));
         }
     }
-    Some(HessianFactor { vars, h, g })
+    Some(HessianFactor {
+        vars,
+        h: std::sync::Arc::new(h),
+        g,
+    })
 }
 
 fn inf_norm(v: &Vector6<f64>) -> f64 {
@@ -412,6 +429,7 @@ fn step(
                 g.inc.is_var[u] = true;
                 g.inc.theta[u] = g.poses[u];
                 g.inc.delta[u] = Vector6::zeros();
+                g.inc.delta_sent[u] = Vector6::zeros();
                 new_vars.push(n);
             }
             marked.insert(n);
@@ -472,6 +490,10 @@ fn step(
             let u = v as usize;
             relin.push((v, g.inc.theta[u], g.inc.delta[u]));
             g.inc.theta[u] *= se3::exp(&g.inc.delta[u]);
+            // The step the children last saw, in the new linearisation point's coordinates (to
+            // first order).
+            let d = g.inc.delta[u];
+            g.inc.delta_sent[u] -= d;
             g.inc.delta[u] = Vector6::zeros();
             for &f in &g.inc.var_factors[u] {
                 relin_factors.insert(f);
@@ -547,7 +569,7 @@ fn step(
                     .expect("a child is a variable");
                 hessians.push(HessianFactor {
                     vars: cond.sep.clone(),
-                    h: cond.cached_h.clone(),
+                    h: std::sync::Arc::clone(&cond.cached_h),
                     g: cond.cached_g.clone(),
                 });
                 orphans.push(c);
@@ -643,13 +665,14 @@ fn step(
         .any(|&v| inf_norm(&g.inc.delta[v as usize]) >= threshold))
 }
 
-/// Solves one variable's step and updates its pose; notes it in `changed` when it moved more
-/// than the wildfire threshold.
+/// Solves one variable's step and updates its pose; notes it in `changed` (its children are to
+/// be solved again) when it has moved more than the wildfire threshold since they last were.
 fn solve(g: &mut PoseGraph, v: u32, wildfire: f64, changed: &mut HashSet<u32>) {
     let u = v as usize;
     let d = g.inc.tree.solve_one(v, &g.inc.delta);
-    if inf_norm(&(d - g.inc.delta[u])) > wildfire || wildfire == 0.0 {
+    if inf_norm(&(d - g.inc.delta_sent[u])) > wildfire || wildfire == 0.0 {
         changed.insert(v);
+        g.inc.delta_sent[u] = d;
     }
     g.inc.delta[u] = d;
     g.poses[u] = g.inc.theta[u] * se3::exp(&d);
@@ -663,6 +686,7 @@ fn rollback(g: &mut PoseGraph, new: &[u32], new_vars: &[u32], relin: &[(u32, Pos
     for &(v, theta, delta) in relin {
         g.inc.theta[v as usize] = theta;
         g.inc.delta[v as usize] = delta;
+        g.inc.delta_sent[v as usize] += delta;
     }
     g.inc.relin_left = g.inc.relin_left || !relin.is_empty();
     g.inc.pending.extend_from_slice(new);
