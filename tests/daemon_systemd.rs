@@ -1,5 +1,8 @@
 //! Issue 17: the shipped unit under a real systemd, its full sandbox on, and a consumer in
-//! another unit, as another user (nobody, group minenav), reading the pose.
+//! another unit, as another user (nobody, group minenav), reading the pose; the unit
+//! restarted under a connected consumer; stopped and started mid-drive with a state file (the
+//! consumer sees RESUMED poses within 0.1 m of the truth); and, where the kernel has cgroup2,
+//! the unit's IPAddressAllow=/IPAddressDeny= filter tried from inside the unit's cgroup.
 //!
 //! `tests/systemd/boot_unit.sh` does it: systemd boots as PID 1 of new namespaces on an overlay
 //! of the host's root (a tmpfs upper layer takes every write), so the machine needs no systemd

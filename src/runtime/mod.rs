@@ -164,6 +164,17 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
     let imu_link;
     let mut others = Vec::new();
     let mut feeders: Vec<live::Driver> = Vec::new();
+    // A restart within `daemon.resume_max_age_s` navigates on from the saved state.
+    let state_path = wiring.state.as_ref().and(state_file::path(cfg));
+    let saved = match state_path.as_ref().map(|p| state_file::read(p, cfg)) {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => {
+            tracing::warn!("{e:#}: not resumed, aligning afresh");
+            None
+        }
+        None => None,
+    };
+    let resumed = saved.is_some();
     match input {
         Input::Replay { log, speed } => {
             anyhow::ensure!(
@@ -202,9 +213,12 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
                 lidars,
             };
             let (log, speed) = (log.clone(), *speed);
+            // A replay resumed from a state goes on from the state's time, as the sensors of
+            // a restarted vehicle do: the log before it is what the state already holds.
+            let from = saved.as_ref().map(|r| r.t);
             feeders.push((
                 "replay".into(),
-                Box::new(move || replay_feed::feed(&log, speed, q)),
+                Box::new(move || replay_feed::feed(&log, speed, from, q)),
             ));
         }
         Input::Live => {
@@ -215,18 +229,8 @@ pub fn run_with(cfg: &Config, input: &Input, wiring: &Wiring) -> Result<RunRepor
         }
     }
     let mut estimator = Estimator::new(cfg)?;
-    // A live restart within `daemon.resume_max_age_s` navigates on from the saved state.
-    let state_path = wiring.state.as_ref().and(state_file::path(cfg));
-    let mut resumed = false;
-    if let Some(path) = &state_path {
-        match state_file::read(path, cfg) {
-            Ok(Some(r)) => {
-                estimator.resume_from(r);
-                resumed = true;
-            }
-            Ok(None) => {}
-            Err(e) => tracing::warn!("{e:#}: not resumed, aligning afresh"),
-        }
+    if let Some(r) = saved {
+        estimator.resume_from(r);
     }
     // The backend thread: keyframes in, corrections out, never in the estimator's way. It
     // stops only once the estimator thread has ended (its own flag), after taking every input

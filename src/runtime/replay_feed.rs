@@ -22,10 +22,12 @@ pub struct ReplayQueues {
     pub lidars: Vec<(String, Sender, Arc<Health>)>,
 }
 
-/// Feeds `log` into the queues; returns when the log ends or the runtime stops.
-pub fn feed(log: &Path, speed: f64, q: ReplayQueues) -> Result<()> {
+/// Feeds `log` into the queues, from after time `from` (ns; a resumed state's) if given;
+/// returns when the log ends or the runtime stops.
+pub fn feed(log: &Path, speed: f64, from: Option<i64>, q: ReplayQueues) -> Result<()> {
     let reader = LogReader::open(log)?;
     let mut start: Option<(i64, Instant)> = None;
+    let mut skipped = 0u64;
     for item in reader.messages()? {
         let msg = match item {
             Ok(m) => m,
@@ -40,6 +42,16 @@ pub fn feed(log: &Path, speed: f64, q: ReplayQueues) -> Result<()> {
             continue;
         }
         let t = m.time();
+        if from.is_some_and(|f| t <= f) {
+            skipped += 1;
+            continue;
+        }
+        if skipped > 0 && start.is_none() {
+            tracing::info!(
+                "replay: resumed state at {:.3} s: the {skipped} messages before it skipped",
+                from.unwrap_or_default() as f64 * 1e-9
+            );
+        }
         let (t0, wall0) = *start.get_or_insert((t, Instant::now()));
         let due = wall0 + Duration::from_secs_f64(((t - t0).max(0) as f64 * 1e-9) / speed);
         let now = Instant::now();

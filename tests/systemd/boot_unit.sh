@@ -3,7 +3,8 @@
 # the pose from a consumer that runs as another user (nobody, group minenav) in another unit.
 #
 # The machine need not have systemd as PID 1: systemd (/lib/systemd/systemd) boots as PID 1 of
-# fresh namespaces (pid, mount, net, uts, ipc) on an OVERLAY of the host's root whose upper
+# fresh namespaces (pid, mount, net, uts, ipc, and cgroup with a cgroup2 hierarchy of its own
+# when the kernel has cgroup2) on an OVERLAY of the host's root whose upper
 # layer is a tmpfs — every write of systemd (systemd-tmpfiles at boot empties /tmp!) and of the
 # test lands in that tmpfs, never on the host. Its own network namespace keeps networkd off the
 # host's interfaces. At the end PID 1 is killed (SIGKILL) and the tmpfs goes with the namespace.
@@ -34,11 +35,20 @@ D="$(mktemp -d /var/tmp/minenav-systemd-test.XXXXXX)"
 mkdir -p "$D/root" "$D/rw" "$D/stage"
 ns_pid=""   # the unshare process; its child is the namespace's PID 1 (systemd)
 sd_pid=""
+cg=""       # the namespace's cgroup (v2), when the kernel has cgroup2
 cleanup() {
     set +e
     if [ -n "$sd_pid" ]; then kill -KILL "$sd_pid" 2>/dev/null; fi
     if [ -n "$ns_pid" ]; then wait "$ns_pid" 2>/dev/null; fi
-    # The mounts lived in the namespace's mount namespace: nothing to unmount on the host.
+    # The mounts lived in the namespace's mount namespace: nothing to unmount on the host but
+    # the cgroup2 view of step 2, once the namespace's cgroups are empty.
+    if [ -n "$cg" ]; then
+        for _ in $(seq 50); do
+            find "$cg" -depth -type d -exec rmdir {} + 2>/dev/null
+            [ -d "$cg" ] || break; sleep 0.1
+        done
+        umount "$D/cg"
+    fi
     rm -rf "$D"
 }
 trap cleanup EXIT
@@ -53,14 +63,28 @@ cp "$BIN" "$D/stage/minenav"
 cp "$CONSUMER" "$D/stage/pose_consumer"
 
 # 2. Boot systemd as PID 1 of new namespaces on the overlay root (upper layer: a tmpfs).
-unshare --fork --pid --mount --net --uts --ipc --propagation private \
-    env D="$D" SYSTEMD="$SYSTEMD" bash -c '
+# With cgroup2 in the kernel, systemd gets a unified hierarchy of its own — a child cgroup of
+# the root, in its own cgroup namespace — whatever the host mounts (cgroup v1 here): sandboxing
+# that needs cgroup2 (IPAddressAllow=/IPAddressDeny= are BPF programs on the unit's cgroup) is
+# then real, and step 8 checks it.
+if grep -qw cgroup2 /proc/filesystems && [ "${MINENAV_SYSTEMD_CGROUP2:-1}" = 1 ]; then
+    mkdir "$D/cg"
+    if mount -t cgroup2 minenav-cg "$D/cg"; then
+        cg="$D/cg/minenav-systemd-test.$$"
+        mkdir "$cg"
+    fi
+fi
+into_cgroup=(env)
+[ -n "$cg" ] && into_cgroup=(bash -c 'echo $$ > "$0/cgroup.procs" && exec "$@"' "$cg" unshare --cgroup)
+"${into_cgroup[@]}" unshare --fork --pid --mount --net --uts --ipc --propagation private \
+    env D="$D" SYSTEMD="$SYSTEMD" CG="$cg" bash -c '
     set -e
     mount -t tmpfs -o size=2g,mode=0755 minenav-sd "$D/rw"
     mkdir "$D/rw/upper" "$D/rw/work"
     mount -t overlay overlay -o lowerdir=/,upperdir="$D/rw/upper",workdir="$D/rw/work" "$D/root"
     mount -t proc proc "$D/root/proc"
     mount --rbind /sys "$D/root/sys"
+    if [ -n "$CG" ]; then mount -t cgroup2 cgroup2 "$D/root/sys/fs/cgroup"; fi
     mount --rbind /dev "$D/root/dev"
     mount -t tmpfs -o mode=1777 tmpfs "$D/root/tmp"
     mount -t tmpfs -o mode=0755 tmpfs "$D/root/run"
@@ -79,7 +103,8 @@ for _ in $(seq 100); do in_sd systemctl is-system-running >/dev/null 2>&1 && bre
     s="$(in_sd systemctl is-system-running 2>/dev/null || true)"
     case "$s" in running|degraded) break;; esac; sleep 0.3; done
 state="$(in_sd timeout 90 systemctl is-system-running --wait 2>/dev/null || true)"
-echo "booted: systemd $( in_sd systemctl --version | head -1 | awk '{print $2}') as PID 1 (host pid $sd_pid), state $state"
+cgfs="$(in_sd stat -fc %T /sys/fs/cgroup)"
+echo "booted: systemd $( in_sd systemctl --version | head -1 | awk '{print $2}') as PID 1 (host pid $sd_pid), state $state, /sys/fs/cgroup: $cgfs"
 case "$state" in running|degraded) ;; *) fail "system state $state: $(tail -30 "$D/console.log")";; esac
 [ "$state" = degraded ] && in_sd systemctl --failed --no-legend | sed 's/^/  failed at boot: /'
 
@@ -174,6 +199,96 @@ if [ "${MINENAV_SYSTEMD_RESTART:-1}" = 1 ]; then
     [ "$ids" -ge 2 ] || fail "the consumer saw $ids daemon instances across the restart"
     [ "$still" = active ] && [ "$same" = "$inv" ] || fail "the consumer did not stay connected ($still)"
     in_sd systemctl stop minenav-consumer
+fi
+
+# 7. Stopped and started while the vehicle drives, with a state file: the restarted daemon
+# resumes from the state it saved on SIGTERM (the replay goes on from the state's time, as a
+# vehicle's sensors do), and a consumer that stays connected sees RESUMED poses where the
+# vehicle is, not a pose at the configured start.
+if [ "${MINENAV_SYSTEMD_RESUME:-1}" = 1 ]; then
+    in_sd sh -ec '
+        systemctl stop minenav
+        rm -rf /var/lib/minenav/nav-state.json /var/lib/minenav/map
+        sed -i "s|^\[daemon\]$|[daemon]\nstate_file = \"/var/lib/minenav/nav-state.json\"|" /etc/minenav/config.toml
+        grep -q "^state_file" /etc/minenav/config.toml
+        printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav-pose-consumer --iceoryx2-config /etc/minenav/iceoryx2.toml --timeout-s 120\nRestart=no\n" \
+            > /etc/systemd/system/minenav-consumer.service.d/count.conf
+        systemctl daemon-reload'
+    in_sd systemctl start minenav
+    in_sd systemctl start minenav-consumer
+    inv="$(in_sd systemctl show minenav-consumer -p InvocationID --value)"
+    journal() { in_sd journalctl _SYSTEMD_INVOCATION_ID="$inv" -o cat --no-pager | grep '"seq"' || true; }
+    # Drive 4 s past the end of the static start (the scenario's static_start_s = 3).
+    t_first=""
+    for _ in $(seq 200); do
+        moving="$(journal | python3 -c '
+import json, sys
+t = [json.loads(l)["t_ns"] for l in sys.stdin if l.startswith("{")]
+print(1 if t and t[-1] - t[0] > 7e9 else 0)')"
+        [ "$moving" = 1 ] && break; sleep 0.2
+    done
+    [ "$moving" = 1 ] || fail "the drive before the restart did not get going ($(journal | wc -l) poses)"
+    in_sd systemctl stop minenav
+    in_sd test -s /var/lib/minenav/nav-state.json || fail "no nav-state.json saved on stop"
+    in_sd systemctl start minenav
+    for _ in $(seq 100); do
+        n="$(journal | grep -o '"instance_id":[0-9]*' | sort -u | wc -l)"
+        [ "$n" -ge 2 ] && [ "$(journal | tail -1 | grep -c instance_id)" = 1 ] && break; sleep 0.2
+    done
+    sleep 1
+    in_sd journalctl -u minenav --no-pager -o cat | grep -E 'resumed|skipped' | tail -2 | sed 's/^/  minenav: /' || true
+    report="$(journal | python3 -c '
+import json, sys
+truth = []
+for line in open(sys.argv[1]):
+    f = line.split()
+    if f and not f[0].startswith("#"):
+        truth.append((float(f[0]), float(f[1]), float(f[2])))
+poses = [json.loads(l) for l in sys.stdin if l.startswith("{")]
+ids = list(dict.fromkeys(p["instance_id"] for p in poses))
+if len(ids) < 2:
+    print("FAIL only", len(ids), "daemon instance(s) seen"); sys.exit()
+after = [p for p in poses if p["instance_id"] == ids[-1]]
+RESUMED, NAVIGATING = 1 << 5, 1 << 1
+def err(p):
+    t = p["t_ns"] * 1e-9
+    _, x, y = min(truth, key=lambda r: abs(r[0] - t))
+    return ((p["position_m"][0] - x) ** 2 + (p["position_m"][1] - y) ** 2) ** 0.5
+flagged = all(p["status"] & RESUMED and p["status"] & NAVIGATING for p in after)
+worst = max(err(p) for p in after)
+last_before = [p for p in poses if p["instance_id"] == ids[-2]][-1]
+ok = flagged and worst <= 0.1 and after[0]["seq"] == 0
+print("OK" if ok else "FAIL", "%d poses after the restart, all RESUMED+NAVIGATING: %s, first at "
+      "%.2f s (the old instance last published %.2f s), seq from %d, worst horizontal error "
+      "against the truth %.3f m" % (len(after), flagged, after[0]["t_ns"] * 1e-9,
+      last_before["t_ns"] * 1e-9, after[0]["seq"], worst))
+' "$D/stage/sim/truth.tum")"
+    echo "resume under systemd: $report"
+    case "$report" in OK*) ;; *) in_sd journalctl -u minenav --no-pager | tail -20; fail "resume: $report";; esac
+    in_sd systemctl stop minenav-consumer
+fi
+
+# 8. The unit's IP filter, from inside the unit's own cgroup and sandbox (an ExecStartPost= of
+# the unit itself): UDP to the LiDAR networks it allows goes out, to any other address is
+# refused. The addresses sit on lo so that each has a route; the filter sees the destination.
+if [ "$cgfs" = cgroup2fs ]; then
+    in_sd sh -ec '
+        ip link set lo multicast on
+        for a in 10.9.0.1/32 192.168.7.1/32 169.254.7.1/32 203.0.113.7/32; do ip addr add "$a" dev lo; done
+        ip route add 224.0.0.0/4 dev lo
+        printf "%s\n" "[Service]" \
+            "ExecStartPost=/bin/bash -c \"for a in 127.0.0.1 10.9.0.1 192.168.7.1 169.254.7.1 224.0.0.251 203.0.113.7; do if echo x 2>/dev/null >/dev/udp/\$a/7502; then echo ipcheck \$a sent; else echo ipcheck \$a refused; fi; done\"" \
+            > /etc/systemd/system/minenav.service.d/ipcheck.conf
+        systemctl daemon-reload
+        systemctl restart minenav'
+    in_sd systemctl show minenav -p IPAddressAllow -p IPAddressDeny | sed 's/^/  minenav /'
+    checks="$(in_sd journalctl -u minenav -o cat --no-pager | grep '^ipcheck' | tail -6 | tr '\n' ' ')"
+    echo "IP filter (from the unit's cgroup): $checks"
+    want="ipcheck 127.0.0.1 sent ipcheck 10.9.0.1 sent ipcheck 192.168.7.1 sent ipcheck 169.254.7.1 sent ipcheck 224.0.0.251 sent ipcheck 203.0.113.7 refused "
+    [ "$checks" = "$want" ] || fail "IP filter: $checks (want: $want)"
+    in_sd rm /etc/systemd/system/minenav.service.d/ipcheck.conf
+else
+    echo "IP filter: not checked (systemd runs on $cgfs: IPAddressAllow= needs cgroup2)"
 fi
 
 in_sd journalctl -u minenav --no-pager | grep -iE 'warn|error|denied' | head -10 | sed 's/^/  minenav journal: /' || true
