@@ -11,7 +11,8 @@
 //!
 //! `--wrong-loops F` replaces that fraction of the loops by wrong ones (random pairs, a few metres
 //! and tenths of a radian off) and puts every loop under Geman-McClure with GNC; the JSON then
-//! carries the APE against the truth and the largest weight of a wrong loop. `--budget-ms MS`
+//! carries the APE against the truth, the APE of the same run with the wrong loops left out
+//! (same measurements, same kernel) and the largest weight of a wrong loop. `--budget-ms MS`
 //! sets the solver's time budget per update (GNC's continuation then runs over several
 //! updates). `--events FILE` writes the run (nodes with the guess given, factors, updates, the
 //! truth and the final estimate) for `benches/isam2_vs_gtsam.py` to replay in GTSAM's ISAM2.
@@ -163,6 +164,8 @@ fn main() {
     ev.push_str("\nFIX 0\n");
     let (mut plain, mut events) = (Vec::new(), Vec::new());
     let mut wrong_loops = Vec::new();
+    // Per node: its odometry and extra factors, each marked wrong or not (the reference run).
+    let mut steps: Vec<(Pose, Vec<(Factor, bool)>)> = Vec::new();
     let mut worst_marginal: f64 = 0.0;
     let t_run = Instant::now();
     for k in 1..a.nodes {
@@ -175,25 +178,27 @@ fn main() {
         push_pose(&mut lines, &z);
         writeln!(lines, " {SIGMA_T} {SIGMA_R}").unwrap();
         let mut loop_or_unary = false;
-        let mut extra: Vec<Factor> = Vec::new();
+        let mut extra: Vec<(Factor, bool)> = Vec::new();
         if k % LAP == 0 {
-            let (i, zl) = if rng.random::<f64>() < a.wrong {
+            let (i, zl, wrong) = if rng.random::<f64>() < a.wrong {
                 // A wrong loop (a false place recognition): the measurement a true loop would
                 // have, attached to a random earlier node.
                 let i = rng.random_range(0..k - 10);
                 let zl = truth(k - LAP).inverse() * truth(k) * noise(&mut rng);
                 wrong_loops.push(g.factors().len() + 1);
-                (i, zl)
+                (i, zl, true)
             } else {
                 (
                     k - LAP,
                     truth(k - LAP).inverse() * truth(k) * noise(&mut rng),
+                    false,
                 )
             };
             write!(lines, "LOOP {i} {k}").unwrap();
             push_pose(&mut lines, &zl);
             writeln!(lines, " {SIGMA_T} {SIGMA_R}").unwrap();
-            extra.push(Factor::between(NodeId(i), NodeId(k), zl, info).with_kernel(loop_kernel));
+            let f = Factor::between(NodeId(i), NodeId(k), zl, info).with_kernel(loop_kernel);
+            extra.push((f, wrong));
             loop_or_unary = true;
         }
         if k % TARGET_EVERY == 0 {
@@ -204,7 +209,10 @@ fn main() {
                     np.sample(&mut rng),
                 );
             writeln!(lines, "POSITION {k} {} {} {} {SIGMA_P}", p.x, p.y, p.z).unwrap();
-            extra.push(Factor::position(NodeId(k), Vector3::zeros(), p, info_p));
+            extra.push((
+                Factor::position(NodeId(k), Vector3::zeros(), p, info_p),
+                false,
+            ));
             loop_or_unary = true;
         }
         lines.push_str("UPDATE\n");
@@ -212,8 +220,11 @@ fn main() {
         let n = g.add_node(guess).unwrap();
         g.add_factor(Factor::between(NodeId(k - 1), n, z, info))
             .unwrap();
-        for f in extra {
-            g.add_factor(f).unwrap();
+        for (f, _) in &extra {
+            g.add_factor(f.clone()).unwrap();
+        }
+        if a.wrong > 0.0 {
+            steps.push((z, extra));
         }
         let u = g.update(&params);
         std::hint::black_box(g.pose(n));
@@ -234,14 +245,17 @@ fn main() {
         }
     }
     let seconds = t_run.elapsed().as_secs_f64();
-    let ape = ((0..a.nodes)
-        .map(|k| {
-            (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector)
-                .norm_squared()
-        })
-        .sum::<f64>()
-        / a.nodes as f64)
-        .sqrt();
+    let ape_of = |g: &PoseGraph| {
+        ((0..a.nodes)
+            .map(|k| {
+                (g.pose(NodeId(k)).unwrap().translation.vector - truth(k).translation.vector)
+                    .norm_squared()
+            })
+            .sum::<f64>()
+            / a.nodes as f64)
+            .sqrt()
+    };
+    let ape = ape_of(&g);
     let mut out = serde_json::json!({
         "nodes": a.nodes,
         "no_loop_or_unary": stats(&mut plain),
@@ -268,6 +282,22 @@ fn main() {
             .map(|(_, w)| w)
             .fold(1.0, f64::min);
         out["min_correct_loop_weight"] = good.into();
+        // The reference: the same measurements and kernel with the wrong loops left out.
+        let mut r = PoseGraph::new();
+        r.add_node(truth(0)).unwrap();
+        r.fix(NodeId(0)).unwrap();
+        for (k, (z, extra)) in steps.iter().enumerate().map(|(i, s)| (i + 1, s)) {
+            let n = r.add_node(r.pose(NodeId(k - 1)).unwrap() * z).unwrap();
+            r.add_factor(Factor::between(NodeId(k - 1), n, *z, info))
+                .unwrap();
+            for (f, _) in extra.iter().filter(|(_, wrong)| !wrong) {
+                r.add_factor(f.clone()).unwrap();
+            }
+            r.update(&params);
+        }
+        let ape_ref = ape_of(&r);
+        out["ape_without_wrong_loops_m"] = ape_ref.into();
+        out["ape_relative_to_without"] = (ape / ape_ref - 1.0).into();
     }
     if let Some(path) = &a.events {
         for k in 0..a.nodes {
