@@ -450,29 +450,28 @@ impl Estimator {
         self.counters.imu_samples += 1;
         self.detector.push_imu(&s.gyro, &s.accel);
         self.last_imu = Some(*s);
-        if let Some(r) = self.resume.take().filter(|r| {
-            // A state from after this sample (a log replayed from its start, a clock stepped
-            // back) says nothing of where the vehicle is now.
-            let later = r.t > s.t;
-            if later {
+        if let Some(r) = self.resume.take() {
+            if r.t > s.t {
+                // A state from after this sample (a clock stepped back) says nothing of where
+                // the vehicle is now.
                 tracing::warn!(
-                    "saved state is {:.3} s newer than the IMU's first sample: not resumed,                      aligning afresh",
+                    "saved state is {:.3} s newer than the IMU's first sample: not resumed, \
+                     aligning afresh",
                     (r.t - s.t) as f64 * 1e-9
                 );
+            } else {
+                let aligned = alignment::resumed(&self.cfg, &self.frame, &r, s);
+                tracing::info!(
+                    "resumed from the saved state of {:.1} s ago: no alignment",
+                    (s.t - r.t) as f64 * 1e-9
+                );
+                self.resumed = true;
+                self.navigate(aligned);
+                if let Some(e) = self.current_estimate() {
+                    out(&e);
+                }
+                return;
             }
-            !later
-        }) {
-            let aligned = alignment::resumed(&self.cfg, &self.frame, &r, s);
-            tracing::info!(
-                "resumed from the saved state of {:.1} s ago: no alignment",
-                (s.t - r.t) as f64 * 1e-9
-            );
-            self.resumed = true;
-            self.navigate(aligned);
-            if let Some(e) = self.current_estimate() {
-                out(&e);
-            }
-            return;
         }
         match &mut self.phase {
             Phase::Aligning(a) => {

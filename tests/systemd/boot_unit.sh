@@ -175,13 +175,18 @@ plain="$(in_sd setpriv --reuid nobody --regid nogroup --groups minenav \
 echo "status from a plain shell: $plain" | tail -1 | cut -c1-300
 echo "$plain" | grep -q 'BindPaths=/run/minenav/shm:/dev/shm' || fail "status from a plain shell gave no hint"
 
-# 6. A restart of the daemon under a consumer that stays connected: one consumer process (one
-# invocation of its unit) reads poses of the old instance and of the new one.
-if [ "${MINENAV_SYSTEMD_RESTART:-1}" = 1 ]; then
+# The consumer unit as one long run (no --count): steps 6 and 7 watch it across restarts.
+long_consumer() {
     in_sd sh -ec '
         printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav-pose-consumer --iceoryx2-config /etc/minenav/iceoryx2.toml --timeout-s 120\nRestart=no\n" \
             > /etc/systemd/system/minenav-consumer.service.d/count.conf
         systemctl daemon-reload'
+}
+
+# 6. A restart of the daemon under a consumer that stays connected: one consumer process (one
+# invocation of its unit) reads poses of the old instance and of the new one.
+if [ "${MINENAV_SYSTEMD_RESTART:-1}" = 1 ]; then
+    long_consumer
     in_sd systemctl restart minenav
     in_sd systemctl start minenav-consumer
     inv="$(in_sd systemctl show minenav-consumer -p InvocationID --value)"
@@ -210,16 +215,13 @@ if [ "${MINENAV_SYSTEMD_RESUME:-1}" = 1 ]; then
         systemctl stop minenav
         rm -rf /var/lib/minenav/nav-state.json /var/lib/minenav/map
         sed -i "s|^\[daemon\]$|[daemon]\nstate_file = \"/var/lib/minenav/nav-state.json\"|" /etc/minenav/config.toml
-        grep -q "^state_file" /etc/minenav/config.toml
-        printf "[Service]\nExecStart=\nExecStart=/usr/local/bin/minenav-pose-consumer --iceoryx2-config /etc/minenav/iceoryx2.toml --timeout-s 120\nRestart=no\n" \
-            > /etc/systemd/system/minenav-consumer.service.d/count.conf
-        systemctl daemon-reload'
+        grep -q "^state_file" /etc/minenav/config.toml'
+    long_consumer
     in_sd systemctl start minenav
     in_sd systemctl start minenav-consumer
     inv="$(in_sd systemctl show minenav-consumer -p InvocationID --value)"
     journal() { in_sd journalctl _SYSTEMD_INVOCATION_ID="$inv" -o cat --no-pager | grep '"seq"' || true; }
     # Drive 4 s past the end of the static start (the scenario's static_start_s = 3).
-    t_first=""
     for _ in $(seq 200); do
         moving="$(journal | python3 -c '
 import json, sys
